@@ -1,0 +1,17 @@
+"""sms: human sensory-musculoskeletal modelling and control.
+
+Heavy imports (MuJoCo, dm_control, torch) happen lazily, so ``import sms`` is cheap
+and has no side effects.
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["make_env", "__version__"]
+
+
+def make_env(*args, **kwargs):
+    """Build a TorchRL environment for a task; see :func:`sms.envs.torchrl.make_env`."""
+    from sms.envs.torchrl import make_env as _make_env
+
+    return _make_env(*args, **kwargs)
