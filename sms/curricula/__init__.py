@@ -1,0 +1,210 @@
+"""Stage-wise curricula: stage schema, refinement schedule, advancement rules, reward relabelling.
+
+A task's curriculum is a list of stages (``conf/curriculum/<task>.yaml``).  A
+stage overrides the reward-term weights and the task's constraints
+(tolerances, thresholds, ranges), sets the schedule of the refinement amplitude
+``A`` of the hierarchical actor, and says when to move on: after a frame budget
+or when a metric over the last ``window`` episodes passes a threshold.
+
+All stages share one replay buffer.  Transitions store every reward term apart
+(``("next", "reward_terms", name)``); :class:`RewardRelabel`, a replay-buffer
+transform, recomputes ``("next", "reward")`` with the *current* stage's weights
+whenever a batch is sampled, so transitions of earlier stages stay valid.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.transforms import Transform
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+#: metrics an advancement rule may watch (all are per-episode means over a window)
+METRICS = ("return", "success", "length", "tracking_error")
+
+
+@dataclasses.dataclass
+class Schedule:
+    """Refinement amplitude A(frames in stage): ``start`` then a linear ramp to ``max``."""
+
+    start: float = 0.0
+    max: float = 0.0
+    ramp_start: int = 0  # frames into the stage before the ramp begins
+    ramp_frames: int = 0  # frames the ramp takes (0: jump to max at ramp_start)
+
+    def __call__(self, frames: int) -> float:
+        if frames < self.ramp_start:
+            return self.start
+        if self.ramp_frames <= 0:
+            return self.max
+        t = min(1.0, (frames - self.ramp_start) / self.ramp_frames)
+        return self.start + t * (self.max - self.start)
+
+
+@dataclasses.dataclass
+class Advance:
+    """When a stage is done: after ``frames`` frames, or earlier once ``metric`` passes ``threshold``."""
+
+    frames: int = 10_000
+    metric: str | None = None
+    threshold: float | None = None
+    window: int = 20
+    mode: str = "max"  # "max": metric >= threshold advances; "min": metric <= threshold
+
+    def __post_init__(self):
+        if self.metric is not None and self.metric not in METRICS:
+            raise ValueError(f"unknown advancement metric {self.metric!r}; valid choices: {', '.join(METRICS)}")
+        if self.metric is not None and self.threshold is None:
+            raise ValueError(f"advancement metric {self.metric!r} needs a threshold")
+        if self.mode not in ("max", "min"):
+            raise ValueError(f"unknown advancement mode {self.mode!r}; valid choices: max, min")
+
+
+@dataclasses.dataclass
+class Stage:
+    name: str
+    reward_weights: dict[str, float] = dataclasses.field(default_factory=dict)
+    constraints: dict[str, float] = dataclasses.field(default_factory=dict)
+    refinement: Schedule = dataclasses.field(default_factory=Schedule)
+    advance: Advance = dataclasses.field(default_factory=Advance)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Stage":
+        d = dict(d)
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise ValueError(f"unknown stage key(s) {sorted(extra)}; valid choices: {', '.join(sorted(known))}")
+        return cls(
+            name=str(d.get("name", "stage")),
+            reward_weights={k: float(v) for k, v in dict(d.get("reward_weights") or {}).items()},
+            constraints={k: float(v) for k, v in dict(d.get("constraints") or {}).items()},
+            refinement=Schedule(**dict(d.get("refinement") or {})),
+            advance=Advance(**dict(d.get("advance") or {})),
+        )
+
+
+@dataclasses.dataclass
+class Curriculum:
+    task: str
+    stages: list[Stage]
+
+    def stage(self, number: int) -> Stage:
+        """Stage ``number`` (1-based)."""
+        if not 1 <= number <= len(self.stages):
+            raise ValueError(
+                f"stage {number} does not exist in the {self.task!r} curriculum; "
+                f"valid choices: {', '.join(str(i) for i in range(1, len(self.stages) + 1))}"
+            )
+        return self.stages[number - 1]
+
+    def __len__(self) -> int:
+        return len(self.stages)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Curriculum":
+        stages = d.get("stages")
+        if not stages:
+            raise ValueError(f"curriculum {d.get('task')!r} has no stages")
+        return cls(task=str(d.get("task", "")), stages=[Stage.from_dict(s) for s in stages])
+
+
+def load_curriculum(task: str, path: str | Path | None = None) -> Curriculum:
+    """The curriculum of ``task`` from ``conf/curriculum/<task>.yaml`` (or ``path``)."""
+    import yaml
+
+    p = Path(path) if path is not None else CONF_DIR / "curriculum" / f"{task}.yaml"
+    if not p.is_file():
+        have = sorted(q.stem for q in (CONF_DIR / "curriculum").glob("*.yaml"))
+        raise ValueError(f"no curriculum file {p}; valid choices: {', '.join(have)}")
+    with open(p) as f:
+        d = yaml.safe_load(f)
+    if not isinstance(d, dict):
+        raise ValueError(f"{p}: a curriculum must be a mapping with a 'stages' list")
+    d.setdefault("task", task)
+    return Curriculum.from_dict(d)
+
+
+class EpisodeStats:
+    """Per-episode metrics over a sliding window, fed from collected batches."""
+
+    def __init__(self, window: int = 100):
+        self.window = window
+        self.history: dict[str, collections.deque] = {m: collections.deque(maxlen=window) for m in METRICS}
+        self.episodes = 0
+
+    def update(self, batch: TensorDictBase) -> int:
+        """Add the episodes that end in ``batch`` (a collector batch with ``episode_*`` keys)."""
+        done = batch.get(("next", "done")).reshape(-1)
+        if not done.any():
+            return 0
+        idx = done.nonzero().squeeze(-1)
+        for key, metric in (("episode_reward", "return"), ("step_count", "length")):
+            full = ("next", key)
+            if full in batch.keys(True):
+                vals = batch.get(full).reshape(-1)[idx].float()
+                self.history[metric].extend(vals.tolist())
+        success = batch.get(("next", "info", "success")).reshape(-1)[idx]
+        self.history["success"].extend(success.tolist())
+        if ("next", "info", "tracking_error") in batch.keys(True):
+            self.history["tracking_error"].extend(batch.get(("next", "info", "tracking_error")).reshape(-1)[idx].tolist())
+        self.episodes += int(idx.numel())
+        return int(idx.numel())
+
+    def mean(self, metric: str, last: int | None = None) -> float | None:
+        h = list(self.history[metric])
+        if last is not None:
+            h = h[-last:]
+        return sum(h) / len(h) if h else None
+
+
+def should_advance(stage: Stage, frames_in_stage: int, stats: EpisodeStats, episodes_in_stage: int) -> bool:
+    rule = stage.advance
+    if frames_in_stage >= rule.frames:
+        return True
+    if rule.metric is None or episodes_in_stage < rule.window:
+        return False
+    value = stats.mean(rule.metric, last=rule.window)
+    if value is None:
+        return False
+    return value >= rule.threshold if rule.mode == "max" else value <= rule.threshold
+
+
+class RewardRelabel(Transform):
+    """Replay-buffer transform: ``reward = Σ weight × term`` with the current stage's weights."""
+
+    def __init__(self, weights: Mapping[str, float], reward_key=("next", "reward")):
+        super().__init__(in_keys=[], out_keys=[reward_key])
+        self.reward_key = reward_key
+        self.set_weights(weights)
+
+    def set_weights(self, weights: Mapping[str, float]) -> None:
+        self.names: list[str] = list(weights)
+        self.register_buffer("weights", torch.tensor([float(weights[n]) for n in self.names]), persistent=False)
+
+    def _relabel(self, td: TensorDictBase) -> TensorDictBase:
+        terms = torch.cat([td.get(("next", "reward_terms", n)) for n in self.names], dim=-1)
+        td.set(self.reward_key, (terms * self.weights.to(terms.dtype)).sum(-1, keepdim=True))
+        return td
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._relabel(tensordict)
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._relabel(tensordict)
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+
+def stage_numbers(curriculum: Curriculum, stage: int | None) -> Sequence[int]:
+    """Which stages a run covers: one given stage, or all of them in order."""
+    if stage is None:
+        return range(1, len(curriculum) + 1)
+    curriculum.stage(stage)  # validates
+    return [stage]

@@ -1,0 +1,81 @@
+"""The task registry: one entry per task, each a builder plus its defaults.
+
+``build_composer_env(task, stage, body, seed, **overrides)`` is the one place
+that turns a task name, a curriculum stage and a body into a
+``composer.Environment`` (compiled once: no recompilation at every reset).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Mapping
+
+from sms.registry import Registry
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskEntry:
+    """How to build a task: ``build(body, senses, **options) -> (task, time_limit)``."""
+
+    build: Callable[..., Any]
+    default_body: str
+    description: str = ""
+
+
+TASKS: Registry[TaskEntry] = Registry("task")
+
+
+def _register_builtin() -> None:
+    if len(TASKS):
+        return
+    from sms.envs.tasks import reach
+
+    TASKS.register("reach", TaskEntry(reach.build, default_body="myoarm_r", description=reach.__doc__.splitlines()[0]))
+
+
+def task_names() -> list[str]:
+    _register_builtin()
+    return TASKS.names()
+
+
+def get_task(name: str) -> TaskEntry:
+    _register_builtin()
+    return TASKS.get(name)
+
+
+def resolve_stage(task: str, stage: int | Mapping[str, Any] | None):
+    """A :class:`~sms.curricula.Stage` from a 1-based number, a stage mapping, or None (stage 1)."""
+    from sms.curricula import Stage, load_curriculum
+
+    if stage is None:
+        stage = 1
+    if isinstance(stage, Stage):
+        return stage
+    if isinstance(stage, Mapping):
+        return Stage.from_dict(stage)
+    return load_curriculum(task).stage(int(stage))
+
+
+def build_composer_env(
+    task: str,
+    stage: int | Mapping[str, Any] | None = 1,
+    body: str | None = None,
+    seed: int = 0,
+    senses: Mapping[str, Any] | None = None,
+    time_limit: float | None = None,
+    **options,
+):
+    """A ``composer.Environment`` for ``task`` at ``stage`` on ``body`` (default: the task's)."""
+    from dm_control import composer
+
+    entry = get_task(task)
+    st = resolve_stage(task, stage)
+    built, default_limit = entry.build(body=body or entry.default_body, senses=senses, **options)
+    built.apply_stage(st.reward_weights, st.constraints)
+    return composer.Environment(
+        built,
+        time_limit=default_limit if time_limit is None else float(time_limit),
+        random_state=seed,
+        raise_exception_on_physics_error=False,
+        strip_singleton_obs_buffer_dim=True,
+        recompile_mjcf_every_episode=False,
+    )

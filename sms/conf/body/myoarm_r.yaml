@@ -1,0 +1,3 @@
+# The myoarm_r body (sms.envs.body registry). Sense options: <sense>: {noise_std, delay, update_interval}.
+name: myoarm_r     # body registry name or a path to a MuJoCo XML with muscle actuators
+senses: {}   # e.g. {joint_vel: {noise_std: 0.01, delay: 1}}

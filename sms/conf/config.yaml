@@ -1,0 +1,56 @@
+# Root config of `python -m sms.train +task=<name> [+stage=N] [group=option ...] [key=value ...]`.
+# Every key is validated against the dataclasses in sms/config.py.
+defaults:
+  - train_schema
+  - body: sms_human
+  - model/actor: hierarchical
+  - model/critic: twin_q
+  - model/encoder: mlp
+  - grouping: anatomical
+  - curriculum: reach
+  - logger: csv
+  - _self_
+
+seed: 0              # seeds torch, numpy and the environments
+device: cpu          # device of the learner (cpu, cuda)
+name: default        # experiment name: the run directory is runs/<task>/<name>
+run_dir: ${hydra:runtime.output_dir}  # where config, logs, checkpoints and replay buffer go
+
+env:
+  num_envs: 1        # environments per collector (a ParallelEnv above 1)
+  parallel: true     # processes (ParallelEnv) or one process (SerialEnv) when num_envs > 1
+
+collector:
+  total_frames: 20000        # frame budget of a stage whose curriculum sets none
+  init_random_frames: 1000   # random excitations before the policy acts (first stage of a run only)
+  frames_per_batch: 50       # frames collected between rounds of updates
+  max_frames_per_traj: -1    # -1: episodes end only by the task
+
+optim:
+  utd_ratio: 1.0             # gradient updates per collected frame
+  batch_size: 256            # transitions per update
+  lr: 3.0e-4                 # Adam learning rate (actor, critics, temperatures)
+  gamma: 0.99                # discount
+  target_update_polyak: 0.995  # soft target update coefficient
+  weight_decay: 0.0          # Adam weight decay
+  max_grad_norm: null        # gradient clipping norm (null: none)
+
+replay_buffer:
+  size: 1000000              # capacity in transitions, memmap on disk, shared by all stages
+  prefetch: 0                # batches sampled ahead in a background thread
+
+checkpoint:
+  interval: 10000            # frames between checkpoints (plus one at the end of each stage)
+  save_buffer: true          # include the replay buffer (needed to continue with +stage=N)
+
+hydra:
+  run:
+    dir: runs/${task.name}/${name}
+  sweep:
+    dir: multirun/${task.name}/${name}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [stage, name]

@@ -1,0 +1,9 @@
+# Flat SAC: one tanh-normal action per muscle-tendon unit (K = N, A = 0).
+name: flat
+hidden_sizes: [256, 256]     # MLP after the trunk
+trunk_size: 256              # width of the shared trunk over the sense encodings
+activation: relu             # relu, elu, tanh, silu
+init_alpha: 0.1              # initial entropy temperature
+target_entropy_group: null   # null: -N
+target_entropy_unit: null    # unused
+refinement_max: 0.0          # no refinement

@@ -1,0 +1,166 @@
+"""Typed configuration: the Hydra schema of ``python -m sms.train`` as dataclasses.
+
+The YAML files under ``sms/conf/`` fill these dataclasses; Hydra validates every
+override against them (an unknown key or a wrong type is rejected).  Key names
+follow TorchRL's SAC example (``collector.total_frames``, ``optim.utd_ratio``...).
+Tests and notebooks build the same objects without Hydra.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import field
+from typing import Any, Optional
+
+from omegaconf import MISSING
+
+
+@dataclasses.dataclass
+class SenseOptionsConfig:
+    noise_std: float = 0.0  # Gaussian noise (std, in the sense's units) added by composer's corruptor
+    delay: int = 0  # control steps of latency (composer observable delay)
+    update_interval: int = 1  # control steps between updates of the sense
+
+
+@dataclasses.dataclass
+class BodyConfig:
+    name: str = "sms_human"  # body registry name (`python -m sms.describe` lists them) or a MuJoCo XML path
+    senses: dict[str, Any] = field(default_factory=dict)  # sense name -> SenseOptionsConfig overrides
+
+
+@dataclasses.dataclass
+class TaskConfig:
+    name: str = MISSING  # task registry name: reach, ...
+    time_limit: Optional[float] = None  # episode length in seconds (None: the task's default)
+    options: dict[str, Any] = field(default_factory=dict)  # task constructor options
+
+
+@dataclasses.dataclass
+class EnvConfig:
+    num_envs: int = 1  # environments stepped per collector (ParallelEnv above 1)
+    parallel: bool = True  # ParallelEnv (processes) or SerialEnv when num_envs > 1
+
+
+@dataclasses.dataclass
+class CollectorConfig:
+    total_frames: int = 20_000  # frame budget of a stage without its own budget (per stage)
+    init_random_frames: int = 1_000  # uniformly random excitations before the policy acts (first stage only)
+    frames_per_batch: int = 50  # frames collected between rounds of updates
+    max_frames_per_traj: int = -1  # -1: episodes end only by the task
+
+
+@dataclasses.dataclass
+class OptimConfig:
+    utd_ratio: float = 1.0  # gradient updates per collected frame
+    batch_size: int = 256  # transitions per update
+    lr: float = 3e-4  # Adam learning rate of actor, critics and temperatures
+    gamma: float = 0.99  # discount
+    target_update_polyak: float = 0.995  # soft target update: target = p*target + (1-p)*online
+    weight_decay: float = 0.0  # Adam weight decay
+    max_grad_norm: Optional[float] = None  # clip gradients to this norm (None: no clipping)
+
+
+@dataclasses.dataclass
+class ReplayBufferConfig:
+    size: int = 1_000_000  # capacity in transitions (memmap on disk, shared by all stages)
+    prefetch: int = 0  # batches sampled ahead in a background thread (0: off)
+
+
+@dataclasses.dataclass
+class ActorConfig:
+    name: str = "hierarchical"  # hierarchical (group + unit heads) or flat
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP of each head after the trunk
+    trunk_size: int = 256  # width of the shared trunk over the sense encodings
+    activation: str = "relu"  # relu, elu, tanh, silu
+    init_alpha: float = 0.1  # initial entropy temperature of each head
+    target_entropy_group: Optional[float] = None  # None: -K (one nat per group action dimension)
+    target_entropy_unit: Optional[float] = None  # None: -N
+    refinement_max: float = 0.5  # largest refinement amplitude A a stage schedule may reach
+
+
+@dataclasses.dataclass
+class CriticConfig:
+    name: str = "twin_q"  # twin Q networks over observation (+ privileged state) and excitation
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP after the encoders
+    activation: str = "relu"  # relu, elu, tanh, silu
+
+
+@dataclasses.dataclass
+class EncoderConfig:
+    name: str = "mlp"  # per-sense encoder kind (registry in sms.modules)
+    hidden_sizes: list[int] = field(default_factory=lambda: [64])  # MLP of each sense encoder
+    out_features: int = 64  # encoding width of each sense
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+
+
+@dataclasses.dataclass
+class GroupingConfig:
+    name: str = "anatomical"  # grouping strategy registry name: none, anatomical
+    params: dict[str, Any] = field(default_factory=dict)  # strategy options (e.g. k)
+    file: Optional[str] = None  # YAML/JSON of unit name -> group name (overrides the strategy)
+
+
+@dataclasses.dataclass
+class CurriculumConfig:
+    task: str = ""  # which task the stages belong to
+    stages: list[Any] = field(default_factory=list)  # list of stages (see sms.curricula.Stage)
+
+
+@dataclasses.dataclass
+class LoggerConfig:
+    backend: str = "csv"  # csv or tensorboard
+    log_interval: int = 1_000  # frames between log lines
+    progress_bar: bool = True  # tqdm bar with frames/s and ETA
+
+
+@dataclasses.dataclass
+class CheckpointConfig:
+    interval: int = 10_000  # frames between checkpoints (and one at the end of every stage)
+    save_buffer: bool = True  # include the replay buffer (needed to continue a stage)
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    seed: int = 0  # seeds torch, numpy and the environments
+    device: str = "cpu"  # device of the learner (cpu, cuda)
+    name: str = "default"  # experiment name: the run directory is runs/<task>/<name>
+    run_dir: Optional[str] = None  # explicit run directory (overrides runs/<task>/<name>)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+
+def register_configs() -> None:
+    """Register the schemas with Hydra's ConfigStore (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+
+
+def to_typed(cfg) -> TrainConfig:
+    """An OmegaConf config (as Hydra composed it) -> a validated :class:`TrainConfig`.
+
+    ``stage`` is a plain key added with ``+stage=N`` (Hydra rejects an integer
+    config-group override), so it is not part of the schema: read it with
+    ``cfg.get("stage")``.
+    """
+    from omegaconf import OmegaConf
+
+    data = OmegaConf.to_container(cfg, resolve=False)
+    data.pop("hydra", None)
+    data.pop("stage", None)
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), data))

@@ -1,0 +1,157 @@
+"""The base of every `sms` task: named reward terms, stage constraints and fault handling.
+
+A task is a :class:`dm_control.composer.Task` that takes its walker and arena as
+constructor arguments (so a test can build it around any body).  It computes its
+reward as a weighted sum of *named reward terms*; the terms are kept apart and
+exposed to the TorchRL bridge as ``("reward_terms", name)``, so that a replay
+buffer shared across curriculum stages can recompute the reward with the weights
+of the current stage at sampling time.
+
+Faults of the simulation (a MuJoCo warning such as bad ``qacc``, a
+:class:`~dm_control.rl.control.PhysicsError`, or a non-finite state) end the
+episode as *truncated* (discount 1, not a failure), are counted per reason, and
+never let a non-finite value out: observations are sanitised by the bridge.
+"""
+from __future__ import annotations
+
+import collections
+from typing import Callable, Mapping
+
+import mujoco
+import numpy as np
+from dm_control import composer
+
+RewardTerm = Callable[["SMSTask", object], float]
+
+# MuJoCo warnings that mean the simulation can no longer be trusted.
+FAULT_WARNINGS = {
+    "bad_qacc": mujoco.mjtWarning.mjWARN_BADQACC,
+    "bad_qvel": mujoco.mjtWarning.mjWARN_BADQVEL,
+    "bad_qpos": mujoco.mjtWarning.mjWARN_BADQPOS,
+    "bad_ctrl": mujoco.mjtWarning.mjWARN_BADCTRL,
+    "contact_full": mujoco.mjtWarning.mjWARN_CONTACTFULL,
+    "constraint_full": mujoco.mjtWarning.mjWARN_CNSTRFULL,
+}
+
+
+class SMSTask(composer.Task):
+    """A composer task with named reward terms, per-stage weights and fault detection.
+
+    Subclasses define ``reward_terms`` (an ordered mapping name -> callable
+    ``(task, physics) -> float``), ``is_failure(physics)`` for early termination,
+    and optionally ``success(physics)`` and ``privileged_observables``.
+    """
+
+    #: name -> callable(task, physics) -> float; ordered, defined by subclasses
+    reward_terms: Mapping[str, RewardTerm] = {}
+
+    def __init__(
+        self,
+        walker,
+        arena,
+        reward_weights: Mapping[str, float] | None = None,
+        constraints: Mapping[str, float] | None = None,
+        control_timestep: float = 0.02,
+        physics_timestep: float = 0.002,
+    ):
+        self._walker = walker
+        self._arena = arena
+        self.reward_weights = dict.fromkeys(self.reward_terms, 1.0)
+        self.constraints: dict[str, float] = dict(self.default_constraints())
+        self.apply_stage(reward_weights or {}, constraints or {})
+        self.set_timesteps(control_timestep=control_timestep, physics_timestep=physics_timestep)
+        self.last_terms: dict[str, float] = dict.fromkeys(self.reward_terms, 0.0)
+        self.fault: str | None = None
+        self.fault_counts: collections.Counter[str] = collections.Counter()
+        self._failed = False
+
+    # ----------------------------------------------------------------- stages
+    def default_constraints(self) -> Mapping[str, float]:
+        """Stage-overridable constraints (tolerances, thresholds) with their defaults."""
+        return {}
+
+    def apply_stage(self, reward_weights: Mapping[str, float], constraints: Mapping[str, float]) -> None:
+        """Set reward weights and constraints of a curriculum stage; unknown names are an error."""
+        unknown = set(reward_weights) - set(self.reward_terms)
+        if unknown:
+            raise ValueError(
+                f"unknown reward term(s) {sorted(unknown)} for task {type(self).__name__}; "
+                f"valid choices: {', '.join(self.reward_terms)}"
+            )
+        bad = set(constraints) - set(self.constraints)
+        if bad:
+            raise ValueError(
+                f"unknown constraint(s) {sorted(bad)} for task {type(self).__name__}; "
+                f"valid choices: {', '.join(sorted(self.constraints)) or '(none)'}"
+            )
+        self.reward_weights.update({k: float(v) for k, v in reward_weights.items()})
+        self.constraints.update({k: float(v) for k, v in constraints.items()})
+
+    # --------------------------------------------------------------- entities
+    @property
+    def root_entity(self):
+        return self._arena
+
+    @property
+    def walker(self):
+        return self._walker
+
+    @property
+    def privileged_observables(self) -> list[str]:
+        """Names of task observables that only the critic may see (``("state", name)``)."""
+        return []
+
+    # ------------------------------------------------------------------ steps
+    def initialize_episode(self, physics, random_state):
+        self.fault = None
+        self._failed = False
+        self.last_terms = dict.fromkeys(self.reward_terms, 0.0)
+
+    def before_step(self, physics, action, random_state):
+        # Excitations are neural drive in [0, 1]; NaN/inf never reach MuJoCo.
+        action = np.nan_to_num(np.asarray(action, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+        physics.set_control(np.clip(action, 0.0, 1.0))
+
+    def after_step(self, physics, random_state):
+        self.fault = detect_fault(physics)
+        if self.fault is not None:
+            self.fault_counts[self.fault] += 1
+            return
+        self._failed = bool(self.is_failure(physics))
+
+    def get_reward(self, physics):
+        if self.fault is not None:
+            self.last_terms = dict.fromkeys(self.reward_terms, 0.0)
+            return 0.0
+        self.last_terms = {name: float(term(self, physics)) for name, term in self.reward_terms.items()}
+        return float(sum(self.reward_weights[n] * v for n, v in self.last_terms.items()))
+
+    def should_terminate_episode(self, physics):
+        return self.fault is not None or self._failed
+
+    def get_discount(self, physics):
+        # A fault truncates (the state had value), a failure terminates.
+        return 0.0 if (self._failed and self.fault is None) else 1.0
+
+    @property
+    def failed(self) -> bool:
+        return self._failed
+
+    def is_failure(self, physics) -> bool:
+        """Early termination of the episode (a fall, tracking beyond tolerance)."""
+        return False
+
+    def success(self, physics) -> float:
+        """Task success in [0, 1] at the current step (for evaluation and advancement)."""
+        return 0.0
+
+
+def detect_fault(physics) -> str | None:
+    """Name of the first simulation fault in ``physics``, or None."""
+    data = physics.data
+    for name, idx in FAULT_WARNINGS.items():
+        if data.warning[int(idx)].number > 0:
+            return name
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all() and np.isfinite(data.act).all()):
+        return "non_finite_state"
+    return None

@@ -1,0 +1,219 @@
+"""TorchRL environment over a dm_control composer environment.
+
+TorchRL's ``DMControlWrapper`` only accepts ``dm_control.suite`` environments, so
+this module writes the :class:`~torchrl.envs.EnvBase` itself:
+
+* specs are derived from the composer observables that the task enabled;
+  observations land under ``("observation", <sense>)``, privileged task state
+  that only the critic may see under ``("state", <name>)``;
+* every named reward term is returned under ``("reward_terms", <name>)`` next to
+  the scalar ``reward`` (the stage-weighted sum), so a replay buffer shared by
+  curriculum stages can re-weight old transitions;
+* ``terminated`` is a task failure (discount 0), ``truncated`` a time limit or a
+  simulation fault; faults are counted per reason (``env.fault_counts``) and
+  reported as ``("info", "fault")`` (0 = none, else ``1 + FAULTS.index(reason)``);
+* seeding goes through composer's random state; the MJCF is compiled once.
+
+:class:`EnvFactory` is a small picklable description of an environment (task,
+stage, body, seed, overrides) so that ``ParallelEnv`` workers and multiprocess
+collectors can rebuild it.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
+
+from sms.envs.tasks.base import FAULT_WARNINGS
+
+#: fault reasons, in the order of their ``("info", "fault")`` codes (code = index + 1)
+FAULTS: tuple[str, ...] = tuple(FAULT_WARNINGS) + ("non_finite_state", "physics_error")
+
+ACTION_KEY = ("action", "excitation")
+
+
+@dataclasses.dataclass
+class EnvFactory:
+    """Picklable recipe of one environment: call it to get a :class:`ComposerEnv`."""
+
+    task: str
+    stage: int | Mapping[str, Any] = 1
+    body: str | None = None
+    seed: int = 0
+    overrides: dict = dataclasses.field(default_factory=dict)
+    device: str = "cpu"
+
+    def composer_env(self):
+        from sms.envs.tasks import build_composer_env
+
+        return build_composer_env(self.task, stage=self.stage, body=self.body, seed=self.seed, **self.overrides)
+
+    def __call__(self) -> "ComposerEnv":
+        return ComposerEnv(self.composer_env(), device=self.device)
+
+
+def _dm_spec_to_torch(spec, device) -> tuple[Any, torch.dtype]:
+    shape = tuple(spec.shape) or (1,)
+    if spec.dtype == np.uint8:
+        return Bounded(low=0, high=255, shape=shape, dtype=torch.uint8, device=device), torch.uint8
+    if spec.dtype == np.bool_:
+        return Unbounded(shape=shape, dtype=torch.bool, device=device), torch.bool
+    return Unbounded(shape=shape, dtype=torch.float32, device=device), torch.float32
+
+
+class ComposerEnv(EnvBase):
+    """A TorchRL env over one ``composer.Environment`` (built by an :class:`EnvFactory`)."""
+
+    batch_locked = True
+
+    def __init__(self, composer_env, device: str | torch.device = "cpu"):
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self._env = composer_env
+        self._task = composer_env.task
+        self.fault_counts: dict[str, int] = dict.fromkeys(FAULTS, 0)
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    @property
+    def composer_env(self):
+        return self._env
+
+    @property
+    def task(self):
+        return self._task
+
+    @property
+    def physics(self):
+        return self._env.physics
+
+    def _key_for(self, name: str) -> tuple[str, str]:
+        sense = name.split("/")[-1]
+        group = "state" if sense in self._task.privileged_observables else "observation"
+        return group, sense
+
+    def _make_specs(self) -> None:
+        dev = self.device
+        obs_specs: dict[tuple[str, str], Any] = {}
+        self._obs_map: list[tuple[str, tuple[str, str], torch.dtype, tuple[int, ...]]] = []
+        for name, spec in self._env.observation_spec().items():
+            key = self._key_for(name)
+            if key in obs_specs:
+                raise ValueError(f"two observables map to {key}: rename one of them ({name})")
+            tspec, dtype = _dm_spec_to_torch(spec, dev)
+            obs_specs[key] = tspec
+            self._obs_map.append((name, key, dtype, tuple(tspec.shape)))
+        spec = Composite(device=dev)
+        for key, s in obs_specs.items():
+            spec[key] = s
+        for term in self._task.reward_terms:
+            spec["reward_terms", term] = Unbounded(shape=(1,), dtype=torch.float32, device=dev)
+        spec["info", "success"] = Unbounded(shape=(1,), dtype=torch.float32, device=dev)
+        spec["info", "fault"] = Unbounded(shape=(1,), dtype=torch.int64, device=dev)
+        self.observation_spec = spec
+
+        aspec = self._env.action_spec()
+        self.n_units = int(aspec.shape[0])
+        action = Composite(device=dev)
+        action[ACTION_KEY] = Bounded(
+            low=torch.as_tensor(np.maximum(aspec.minimum, 0.0), dtype=torch.float32),
+            high=torch.as_tensor(np.minimum(aspec.maximum, 1.0), dtype=torch.float32),
+            shape=(self.n_units,),
+            dtype=torch.float32,
+            device=dev,
+        )
+        self.full_action_spec = action
+        self.full_reward_spec = Composite(reward=Unbounded(shape=(1,), dtype=torch.float32, device=dev))
+        self.full_done_spec = Composite(
+            done=Unbounded(shape=(1,), dtype=torch.bool, device=dev),
+            terminated=Unbounded(shape=(1,), dtype=torch.bool, device=dev),
+            truncated=Unbounded(shape=(1,), dtype=torch.bool, device=dev),
+        )
+
+    # ------------------------------------------------------------- stepping
+    def _observation_td(self, observation: Mapping[str, np.ndarray], fault: bool) -> TensorDict:
+        out = TensorDict({}, batch_size=(), device=self.device)
+        for name, key, dtype, shape in self._obs_map:
+            value = np.asarray(observation[name])
+            if dtype == torch.float32:
+                value = value.astype(np.float32, copy=False)
+                if fault or not np.isfinite(value).all():
+                    value = np.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
+            out.set(key, torch.as_tensor(value, device=self.device).reshape(shape))
+        for term, v in self._task.last_terms.items():
+            out.set(("reward_terms", term), torch.tensor([v], dtype=torch.float32, device=self.device))
+        return out
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        ts = self._env.reset()
+        out = self._observation_td(ts.observation, fault=False)
+        out.set(("info", "success"), torch.zeros(1, device=self.device))
+        out.set(("info", "fault"), torch.zeros(1, dtype=torch.int64, device=self.device))
+        false = torch.zeros(1, dtype=torch.bool, device=self.device)
+        out.set("done", false.clone())
+        out.set("terminated", false.clone())
+        out.set("truncated", false.clone())
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(ACTION_KEY).detach().cpu().numpy().astype(np.float64)
+        ts = self._env.step(action)
+        fault = self._task.fault
+        if fault is None and ts.last() and ts.discount == 0.0 and not self._task.failed:
+            fault = "physics_error"  # composer caught a PhysicsError: the state diverged
+        reward = 0.0 if (fault is not None or ts.reward is None) else float(ts.reward)
+        if fault is not None:
+            self.fault_counts[fault] += 1
+            self._task.last_terms = dict.fromkeys(self._task.reward_terms, 0.0)
+        out = self._observation_td(ts.observation, fault=fault is not None)
+        terminated = bool(ts.last() and ts.discount == 0.0 and fault is None)
+        truncated = bool(ts.last() and not terminated)
+        success = 0.0 if fault is not None else float(self._task.success(self._env.physics))
+        out.set("reward", torch.tensor([reward], dtype=torch.float32, device=self.device))
+        out.set("terminated", torch.tensor([terminated], device=self.device))
+        out.set("truncated", torch.tensor([truncated], device=self.device))
+        out.set("done", torch.tensor([terminated or truncated], device=self.device))
+        out.set(("info", "success"), torch.tensor([success], dtype=torch.float32, device=self.device))
+        code = 0 if fault is None else 1 + FAULTS.index(fault)
+        out.set(("info", "fault"), torch.tensor([code], dtype=torch.int64, device=self.device))
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        # composer draws every random choice from this RandomState: reseed it in place.
+        self._env.random_state.seed(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        try:
+            self._env.close()
+        except Exception:  # noqa: BLE001 - closing twice or a freed physics is harmless
+            pass
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def make_env(
+    task: str,
+    stage: int | Mapping[str, Any] = 1,
+    body: str | None = None,
+    num_envs: int = 1,
+    seed: int = 0,
+    parallel: bool = True,
+    device: str = "cpu",
+    **overrides,
+) -> EnvBase:
+    """A seeded TorchRL env for ``task`` at curriculum ``stage`` (1-based) on ``body``.
+
+    ``num_envs > 1`` gives a ``ParallelEnv`` (one process per env; ``parallel=False``
+    gives a ``SerialEnv``). ``overrides`` are task options (e.g. ``time_limit``).
+    """
+    factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides), device=device)
+    if num_envs == 1:
+        env = factory()
+    else:
+        cls = ParallelEnv if parallel else SerialEnv
+        env = cls(num_envs, factory)
+    env.set_seed(seed)
+    return env

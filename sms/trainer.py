@@ -1,0 +1,404 @@
+"""The stage-wise training loop: collector -> shared replay buffer -> hierarchical SAC updates.
+
+Reads like a table of contents (TorchRL's SAC example style): ``make_env_factory``,
+``make_grouping``, ``make_agent``, ``make_replay_buffer``, ``make_collector``,
+``make_logger`` build the pieces; :class:`Trainer` runs the stages of a task's
+curriculum in order (or one stage, continuing from the previous stage's
+checkpoint and replay buffer in the same run directory).
+
+Run directory layout::
+
+    <run_dir>/config.yaml            resolved config
+    <run_dir>/logs/                  TorchRL logger output (csv or tensorboard)
+    <run_dir>/checkpoints/latest     name of the newest complete checkpoint
+    <run_dir>/checkpoints/ckpt-<frames>/state.pt, buffer/   (written atomically)
+    <run_dir>/learning_curve.png     episode return and success against frames
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import random
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from sms.config import TrainConfig
+from sms.curricula import Curriculum, EpisodeStats, RewardRelabel, Stage, should_advance, stage_numbers
+from sms.envs.torchrl import FAULTS, EnvFactory
+
+log = logging.getLogger("sms.train")
+
+
+# ---------------------------------------------------------------- builders
+def make_env_factory(cfg: TrainConfig, stage: Stage, seed: int) -> EnvFactory:
+    return EnvFactory(
+        task=cfg.task.name,
+        stage=dataclasses.asdict(stage),
+        body=cfg.body.name,
+        seed=seed,
+        overrides=dict(cfg.task.options, senses=dict(cfg.body.senses) or None, time_limit=cfg.task.time_limit),
+    )
+
+
+def make_train_env(cfg: TrainConfig, factory: EnvFactory):
+    from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
+
+    if cfg.env.num_envs > 1:
+        cls = ParallelEnv if cfg.env.parallel else SerialEnv
+        base = cls(cfg.env.num_envs, factory)
+    else:
+        base = factory()
+    env = TransformedEnv(base, Compose(StepCounter(), RewardSum()))
+    env.set_seed(factory.seed)
+    return env
+
+
+def make_grouping(cfg: TrainConfig, muscle_names: list[str], regions: list[str] | None):
+    from sms.modules import grouping as G
+
+    if cfg.grouping.file:
+        return G.load_grouping_file(cfg.grouping.file, muscle_names)
+    return G.GROUPINGS.get(cfg.grouping.name)(muscle_names, regions, **dict(cfg.grouping.params))
+
+
+def make_agent(cfg: TrainConfig, env, grouping):
+    from sms.modules import AgentConfig
+    from sms.modules import make_agent as _make_agent
+
+    a, c, e = cfg.model.actor, cfg.model.critic, cfg.model.encoder
+    flat = a.name == "flat"
+    group_index = torch.arange(env.n_units) if flat else grouping.group_index
+    agent_cfg = AgentConfig(
+        actor_hidden=list(a.hidden_sizes),
+        critic_hidden=list(c.hidden_sizes),
+        trunk_size=a.trunk_size,
+        activation=a.activation,
+        encoder_hidden=list(e.hidden_sizes),
+        encoder_out=e.out_features,
+        init_alpha=a.init_alpha,
+        target_entropy_group=a.target_entropy_group,
+        target_entropy_unit=a.target_entropy_unit,
+        refinement_max=0.0 if flat else a.refinement_max,
+        gamma=cfg.optim.gamma,
+        tau=1.0 - cfg.optim.target_update_polyak,
+    )
+    obs_spec = env.observation_spec["observation"]
+    state_spec = env.observation_spec["state"] if "state" in env.observation_spec.keys() else None
+    return _make_agent(obs_spec, env.n_units, group_index, agent_cfg, state_spec=state_spec)
+
+
+def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelabel):
+    """One memmap buffer for every stage; ``relabel`` recomputes rewards when sampling."""
+    from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+    scratch_dir.mkdir(parents=True, exist_ok=True)
+    return TensorDictReplayBuffer(
+        storage=LazyMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir)),
+        batch_size=cfg.optim.batch_size,
+        prefetch=cfg.replay_buffer.prefetch or None,
+        transform=relabel,
+    )
+
+
+def make_collector(cfg: TrainConfig, env, policy, total_frames: int, init_random_frames: int):
+    from torchrl.collectors import Collector
+
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=total_frames,
+        init_random_frames=init_random_frames,
+        max_frames_per_traj=cfg.collector.max_frames_per_traj,
+    )
+
+
+def make_logger(cfg: TrainConfig, run_dir: Path):
+    from torchrl.record.loggers import CSVLogger
+
+    log_dir = run_dir / "logs"
+    if cfg.logger.backend == "csv":
+        return CSVLogger(exp_name="train", log_dir=str(log_dir))
+    if cfg.logger.backend == "tensorboard":
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name="train", log_dir=str(log_dir))
+    raise ValueError(f"unknown logger.backend {cfg.logger.backend!r}; valid choices: csv, tensorboard")
+
+
+# ------------------------------------------------------------- checkpoints
+def _rng_state() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The newest complete checkpoint directory of ``run_dir``, or None."""
+    ck = run_dir / "checkpoints"
+    pointer = ck / "latest"
+    if pointer.is_file():
+        path = ck / pointer.read_text().strip()
+        if (path / "state.pt").is_file():
+            return path
+    candidates = sorted((p for p in ck.glob("ckpt-*") if (p / "state.pt").is_file()),
+                        key=lambda p: int(p.name.split("-")[1]))
+    return candidates[-1] if candidates else None
+
+
+# ------------------------------------------------------------------ trainer
+class Trainer:
+    """Runs the stages of one task's curriculum on one agent and one replay buffer."""
+
+    def __init__(self, cfg: TrainConfig, curriculum: Curriculum, run_dir: Path, stage: int | None = None):
+        self.cfg = cfg
+        self.curriculum = curriculum
+        self.run_dir = Path(run_dir)
+        self.stages = list(stage_numbers(curriculum, stage))
+        self.frames = 0  # frames collected over the whole experiment
+        self.updates = 0
+        self.stage_no = self.stages[0]
+        self.stage_frames = 0
+        self.completed: list[int] = []
+        self.history: list[dict[str, float]] = []
+        self.fault_counts = dict.fromkeys(FAULTS, 0)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        random.seed(cfg.seed)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Build one env to size the networks and to read the muscle names.
+        probe_factory = make_env_factory(cfg, curriculum.stage(self.stages[0]), cfg.seed)
+        probe = probe_factory()
+        walker = probe.task.walker
+        self.grouping = make_grouping(cfg, list(walker.muscle_names), list(walker.muscle_regions))
+        self.agent = make_agent(cfg, probe, self.grouping)
+        self.reward_terms = list(probe.task.reward_terms)
+        probe.close()
+        self.optimizers = self.agent.optimizers(lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+        self.relabel = RewardRelabel(self._weights(curriculum.stage(self.stages[0])))
+        self.buffer = make_replay_buffer(cfg, self.run_dir / "replay", self.relabel)
+        self.logger = make_logger(cfg, self.run_dir)
+        self._restore(stage)
+
+    # ------------------------------------------------------------ helpers
+    def _weights(self, stage: Stage) -> dict[str, float]:
+        base = dict.fromkeys(self.reward_terms, 1.0)
+        base.update(stage.reward_weights)
+        return base
+
+    def _restore(self, stage: int | None) -> None:
+        ck = latest_checkpoint(self.run_dir)
+        if ck is None:
+            if stage is not None and stage > 1:
+                log.warning("no checkpoint in %s: starting stage %d from scratch", self.run_dir, stage)
+            return
+        self.load_checkpoint(ck)
+        if stage is None:
+            # Resume: skip the stages that are done, continue the interrupted one.
+            self.stages = [s for s in self.stages if s not in self.completed]
+        elif stage != self.stage_no:
+            self.stage_frames = 0
+        log.info("continuing from %s (frames=%d, stage=%d)", ck, self.frames, self.stage_no)
+
+    def save_checkpoint(self) -> Path:
+        ck_dir = self.run_dir / "checkpoints"
+        ck_dir.mkdir(parents=True, exist_ok=True)
+        final = ck_dir / f"ckpt-{self.frames}"
+        tmp = ck_dir / f".tmp-{os.getpid()}-{self.frames}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        state = {
+            "loss": self.agent.loss.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "frames": self.frames,
+            "updates": self.updates,
+            "stage": self.stage_no,
+            "stage_frames": self.stage_frames,
+            "completed": list(self.completed),
+            "rng": _rng_state(),
+            "fault_counts": dict(self.fault_counts),
+            "history": self.history,
+            "grouping": self.grouping.group_index,
+        }
+        torch.save(state, tmp / "state.pt")
+        if self.cfg.checkpoint.save_buffer and len(self.buffer):
+            self.buffer.dumps(tmp / "buffer")
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        pointer_tmp = ck_dir / f".latest-{os.getpid()}"
+        pointer_tmp.write_text(final.name)
+        os.replace(pointer_tmp, ck_dir / "latest")
+        for old in ck_dir.glob("ckpt-*"):
+            if old != final and int(old.name.split("-")[1]) < self.frames:
+                shutil.rmtree(old, ignore_errors=True)
+        return final
+
+    def load_checkpoint(self, path: Path) -> None:
+        state = torch.load(path / "state.pt", weights_only=False)
+        self.agent.loss.load_state_dict(state["loss"])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.frames, self.updates = state["frames"], state["updates"]
+        self.stage_no, self.stage_frames = state["stage"], state["stage_frames"]
+        self.completed = list(state["completed"])
+        self.fault_counts.update(state["fault_counts"])
+        self.history = list(state["history"])
+        if (path / "buffer").exists():
+            self.buffer.loads(path / "buffer")
+        _set_rng_state(state["rng"])
+
+    # --------------------------------------------------------------- loop
+    def update(self) -> dict[str, float]:
+        batch = self.buffer.sample()
+        loss_td = self.agent.loss(batch)
+        total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        if self.cfg.optim.max_grad_norm is not None:
+            for opt in self.optimizers.values():
+                for group in opt.param_groups:
+                    torch.nn.utils.clip_grad_norm_(group["params"], self.cfg.optim.max_grad_norm)
+        for opt in self.optimizers.values():
+            opt.step()
+        self.agent.target_updater.step()
+        self.updates += 1
+        return {k: float(v.detach().mean()) for k, v in loss_td.items() if v.numel() >= 1}
+
+    def run(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {}
+        for number in self.stages:
+            summary[f"stage{number}"] = self.run_stage(number)
+        self.plot_learning_curve()
+        return summary
+
+    def run_stage(self, number: int) -> dict[str, Any]:
+        from tqdm.auto import tqdm
+
+        cfg = self.cfg
+        stage = self.curriculum.stage(number)
+        if number != self.stage_no:
+            self.stage_no, self.stage_frames = number, 0
+        self.relabel.set_weights(self._weights(stage))
+        budget = max(0, stage.advance.frames - self.stage_frames)
+        if budget == 0:
+            self.completed.append(number)
+            return {"frames": 0}
+        # Random excitations only at the very start of an experiment.
+        init_random = max(0, cfg.collector.init_random_frames - self.frames)
+        factory = make_env_factory(cfg, stage, seed=cfg.seed + 1000 * number + self.frames)
+        env = make_train_env(cfg, factory)
+        collector = make_collector(cfg, env, self.agent.actor, total_frames=budget, init_random_frames=init_random)
+        stats = EpisodeStats(window=max(stage.advance.window, 100))
+        episodes = 0
+        last_log = last_ckpt = self.frames
+        t0, frames0 = time.perf_counter(), self.frames
+        bar = tqdm(total=budget, desc=f"{cfg.task.name} stage {number} ({stage.name})", unit="frame",
+                   disable=not cfg.logger.progress_bar, dynamic_ncols=True)
+        losses: dict[str, float] = {}
+        try:
+            for data in collector:
+                self.agent.set_refinement_amplitude(stage.refinement(self.stage_frames))
+                n = data.numel()
+                self.frames += n
+                self.stage_frames += n
+                episodes += stats.update(data)
+                self._count_faults(data)
+                self.buffer.extend(data.reshape(-1))
+                if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
+                    for _ in range(max(1, int(round(cfg.optim.utd_ratio * n)))):
+                        losses = self.update()
+                fps = (self.frames - frames0) / max(1e-9, time.perf_counter() - t0)
+                bar.update(n)
+                ret, succ = stats.mean("return", 20), stats.mean("success", 20)
+                bar.set_postfix(fps=f"{fps:.0f}", ret=f"{ret:.2f}" if ret is not None else "-",
+                                success=f"{succ:.2f}" if succ is not None else "-",
+                                faults=sum(self.fault_counts.values()))
+                if self.frames - last_log >= cfg.logger.log_interval:
+                    self._log(data, losses, stats, fps)
+                    last_log = self.frames
+                if self.frames - last_ckpt >= cfg.checkpoint.interval:
+                    self.save_checkpoint()
+                    last_ckpt = self.frames
+                if should_advance(stage, self.stage_frames, stats, episodes):
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            env.close()
+        self._log(None, losses, stats, (self.frames - frames0) / max(1e-9, time.perf_counter() - t0))
+        self.completed.append(number)
+        self.save_checkpoint()
+        self.plot_learning_curve()
+        return {
+            "frames": self.stage_frames,
+            "episodes": episodes,
+            "return": stats.mean("return", stage.advance.window),
+            "success": stats.mean("success", stage.advance.window),
+            "updates": self.updates,
+        }
+
+    def _count_faults(self, data: TensorDictBase) -> None:
+        codes = data.get(("next", "info", "fault")).reshape(-1)
+        for code in codes[codes > 0].tolist():
+            self.fault_counts[FAULTS[int(code) - 1]] += 1
+
+    def _log(self, data, losses: dict[str, float], stats: EpisodeStats, fps: float) -> None:
+        row: dict[str, float] = {"frames": float(self.frames), "stage": float(self.stage_no), "fps": fps,
+                                 "updates": float(self.updates)}
+        row.update({k: v for k, v in losses.items()})
+        for metric in ("return", "length", "success"):
+            v = stats.mean(metric, 20)
+            if v is not None:
+                row[f"episode_{metric}"] = v
+        if data is not None:
+            for term in self.reward_terms:
+                row[f"reward_terms/{term}"] = float(data.get(("next", "reward_terms", term)).mean())
+        for reason, count in self.fault_counts.items():
+            row[f"faults/{reason}"] = float(count)
+        for k, v in row.items():
+            self.logger.log_scalar(k, v, step=self.frames)
+        self.history.append(row)
+
+    def plot_learning_curve(self) -> Path | None:
+        rows = [r for r in self.history if "episode_return" in r]
+        if not rows:
+            return None
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        frames = [r["frames"] for r in rows]
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+        ax[0].plot(frames, [r["episode_return"] for r in rows])
+        ax[0].set(xlabel="frames", ylabel="episode return", title=f"{self.cfg.task.name}")
+        ax[1].plot(frames, [r.get("episode_success", float("nan")) for r in rows])
+        ax[1].set(xlabel="frames", ylabel="success (last 20 episodes)", ylim=(-0.05, 1.05))
+        for a in ax:
+            for r0, r1 in zip(rows, rows[1:]):
+                if r1["stage"] != r0["stage"]:
+                    a.axvline(r1["frames"], color="grey", ls="--", lw=0.8)
+        fig.tight_layout()
+        out = self.run_dir / "learning_curve.png"
+        tmp = out.with_suffix(".tmp.png")
+        fig.savefig(tmp, dpi=100)
+        plt.close(fig)
+        os.replace(tmp, out)
+        with open(self.run_dir / "history.json.tmp", "w") as f:
+            json.dump(self.history, f)
+        os.replace(self.run_dir / "history.json.tmp", self.run_dir / "history.json")
+        return out
