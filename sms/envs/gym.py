@@ -1,0 +1,106 @@
+"""Gymnasium adapter, for users of other RL libraries.
+
+Importing this module registers the tasks with gymnasium, the convention of
+gymnasium 1.x plugins (``gymnasium.register_envs(sms.envs.gym)``); or name the
+module in the id: ``gymnasium.make("sms.envs.gym:sms/Reach-v0")``.
+Observations are a dict per sense (the actor's senses; privileged critic state is
+in ``info["state"]``); the action is the excitation of every muscle-tendon unit
+in [0, 1]; ``info`` also carries the reward terms, success and fault reason.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+#: gymnasium id -> sms task name
+GYM_IDS = {"sms/Reach-v0": "reach"}
+
+
+def _space(spec) -> spaces.Space:
+    shape = tuple(spec.shape) or (1,)
+    if spec.dtype == np.uint8:
+        return spaces.Box(0, 255, shape=shape, dtype=np.uint8)
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+
+
+class SMSGymEnv(gymnasium.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, task: str = "reach", stage: int = 1, body: str | None = None,
+                 render_mode: str | None = None, **overrides):
+        from sms.envs.tasks import build_composer_env
+
+        self._env = build_composer_env(task, stage=stage, body=body, seed=0, **overrides)
+        self._task = self._env.task
+        self.render_mode = render_mode
+        self._privileged = set(self._task.privileged_observables)
+        self._names: dict[str, str] = {}
+        obs_spaces, state_spaces = {}, {}
+        for name, spec in self._env.observation_spec().items():
+            sense = name.split("/")[-1]
+            self._names[name] = sense
+            (state_spaces if sense in self._privileged else obs_spaces)[sense] = _space(spec)
+        self.observation_space = spaces.Dict(obs_spaces)
+        aspec = self._env.action_spec()
+        self.action_space = spaces.Box(0.0, 1.0, shape=aspec.shape, dtype=np.float32)
+
+    def _split(self, observation) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        obs, state = {}, {}
+        for name, value in observation.items():
+            sense = self._names[name]
+            space = (self.observation_space.spaces.get(sense))
+            value = np.asarray(value)
+            if value.dtype != np.uint8:
+                value = np.nan_to_num(value.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            value = value.reshape(space.shape if space is not None else value.shape or (1,))
+            (state if sense in self._privileged else obs)[sense] = value
+        return obs, state
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._env.random_state.seed(seed)
+        ts = self._env.reset()
+        obs, state = self._split(ts.observation)
+        return obs, {"state": state}
+
+    def step(self, action):
+        ts = self._env.step(np.asarray(action, dtype=np.float64))
+        obs, state = self._split(ts.observation)
+        fault = self._task.fault
+        if fault is None and ts.last() and ts.discount == 0.0 and not self._task.failed:
+            fault = "physics_error"
+        terminated = bool(ts.last() and ts.discount == 0.0 and fault is None)
+        truncated = bool(ts.last() and not terminated)
+        reward = 0.0 if fault is not None or ts.reward is None else float(ts.reward)
+        info = {
+            "state": state,
+            "reward_terms": dict(self._task.last_terms),
+            "success": 0.0 if fault else float(self._task.success(self._env.physics)),
+            "fault": fault,
+        }
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._env.physics.render(height=240, width=320)
+        return None
+
+    def close(self):
+        try:
+            self._env.close()
+        except Exception:  # noqa: BLE001 - already closed
+            pass
+
+
+def register_envs() -> None:
+    """Gymnasium plugin hook: register every sms task id (idempotent)."""
+    for gym_id, task in GYM_IDS.items():
+        if gym_id not in gymnasium.registry:
+            gymnasium.register(id=gym_id, entry_point="sms.envs.gym:SMSGymEnv", kwargs={"task": task})
+
+
+register_envs()
