@@ -1,0 +1,143 @@
+"""The hierarchical actor (group and unit action networks) and the action refinement.
+
+``HierarchicalActorNet`` encodes each sense, runs a shared trunk and two heads:
+
+* the group action network: loc/scale of K tanh-normal group actions in [0, 1];
+* the unit action network: loc/scale of N tanh-normal adjustment weights in [-1, 1].
+
+``make_probabilistic_actor`` wraps it in a TorchRL ``ProbabilisticActor`` whose
+distribution is a tensordict ``CompositeDistribution`` over ``("action", "group")``
+and ``("action", "unit")``.  ``ActionRefinement`` then maps both to the applied
+excitation::
+
+    excitation_i = clip(a_G[g(i)] * (1 + A * w_i), 0, 1)
+
+with ``g`` the unit -> group index and ``A`` the refinement amplitude (a buffer,
+set from the stage schedule with :meth:`ActionRefinement.set_amplitude`).
+"""
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import torch
+from tensordict.nn import CompositeDistribution, NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.data import Bounded, Composite
+from torchrl.modules import ProbabilisticActor, TanhNormal
+
+from sms.modules.encoders import EncoderConfig, MultiEncoder, NestedKey, mlp
+
+GROUP_ACTION_KEY = ("action", "group")
+UNIT_ACTION_KEY = ("action", "unit")
+EXCITATION_KEY = ("action", "excitation")
+GROUP_LOW, GROUP_HIGH = 0.0, 1.0
+UNIT_LOW, UNIT_HIGH = -1.0, 1.0
+
+
+class HierarchicalActorNet(nn.Module):
+    """Sense encoders -> shared trunk -> (group head, unit head).
+
+    ``forward(*entries)`` returns a TensorDict ``{group: {loc, scale}, unit: {loc, scale}}``.
+    """
+
+    def __init__(self, keys: Sequence[NestedKey], shapes: Sequence[torch.Size], n_groups: int, n_units: int,
+                 *, trunk: Sequence[int], head: Sequence[int], encoders: Mapping[str, EncoderConfig],
+                 default_encoder: EncoderConfig, activation: type[nn.Module]):
+        super().__init__()
+        self.encoder = MultiEncoder(keys, shapes, encoders, default_encoder, activation)
+        self.trunk = mlp(self.encoder.out_features, trunk, None, activation)
+        self.group_head = mlp(self.trunk.out_features, head, 2 * n_groups, activation)
+        self.unit_head = mlp(self.trunk.out_features, head, 2 * n_units, activation)
+        self.param_extractor = NormalParamExtractor()
+
+    def features(self, *entries: torch.Tensor) -> torch.Tensor:
+        return self.trunk(self.encoder(*entries))
+
+    def forward(self, *entries: torch.Tensor) -> TensorDict:
+        h = self.features(*entries)
+        g_loc, g_scale = self.param_extractor(self.group_head(h))
+        u_loc, u_scale = self.param_extractor(self.unit_head(h))
+        batch = h.shape[:-1]
+        # one nested output instead of four tensors: TensorDictModule converts each
+        # output with TensorDict.from_any, which costs more per tensor than this.
+        return TensorDict(group=TensorDict(loc=g_loc, scale=g_scale, batch_size=batch),
+                          unit=TensorDict(loc=u_loc, scale=u_scale, batch_size=batch), batch_size=batch)
+
+
+def make_probabilistic_actor(net: HierarchicalActorNet, in_keys: Sequence[NestedKey], n_groups: int,
+                             n_units: int) -> ProbabilisticActor:
+    """The ProbabilisticActor sampling ``("action","group")`` and ``("action","unit")`` from ``net``.
+
+    Distribution order matters: the group head is sampled first, so with K = N
+    it consumes the random stream exactly as a flat SAC actor would.
+    """
+    module = TensorDictModule(
+        net,
+        in_keys=list(in_keys),
+        out_keys=["params"],
+    )
+    spec = Composite({
+        GROUP_ACTION_KEY: Bounded(GROUP_LOW, GROUP_HIGH, shape=(n_groups,)),
+        UNIT_ACTION_KEY: Bounded(UNIT_LOW, UNIT_HIGH, shape=(n_units,)),
+    })
+    return ProbabilisticActor(
+        module,
+        in_keys=["params"],
+        out_keys=[GROUP_ACTION_KEY, UNIT_ACTION_KEY],
+        spec=spec,
+        distribution_class=CompositeDistribution,
+        distribution_kwargs={
+            "distribution_map": {"group": TanhNormal, "unit": TanhNormal},
+            "name_map": {"group": GROUP_ACTION_KEY, "unit": UNIT_ACTION_KEY},
+            "extra_kwargs": {
+                "group": {"low": GROUP_LOW, "high": GROUP_HIGH},
+                "unit": {"low": UNIT_LOW, "high": UNIT_HIGH},
+            },
+        },
+        return_log_prob=False,
+    )
+
+
+class ActionRefinement(TensorDictModuleBase):
+    """``excitation_i = clip(a_G[g(i)] * (1 + A * w_i), 0, 1)``, batched, with no loop over units.
+
+    ``group_index`` (LongTensor of length N, values in [0, K)) and the amplitude
+    ``A`` are buffers: both are saved in ``state_dict`` and travel with the
+    policy weights to collector workers.
+    """
+
+    def __init__(self, group_index: torch.Tensor, amplitude: float = 0.0, *,
+                 group_key: NestedKey = GROUP_ACTION_KEY, unit_key: NestedKey = UNIT_ACTION_KEY,
+                 out_key: NestedKey = EXCITATION_KEY):
+        super().__init__()
+        group_index = torch.as_tensor(group_index)
+        if group_index.ndim != 1 or group_index.dtype != torch.long:
+            raise ValueError("group_index must be a 1-D LongTensor (unit -> group)")
+        if group_index.numel() and group_index.min() < 0:
+            raise ValueError("group_index must be non-negative")
+        self.in_keys = [group_key, unit_key]
+        self.out_keys = [out_key]
+        self.register_buffer("group_index", group_index.clone())
+        self.register_buffer("amplitude", torch.tensor(0.0))
+        self.set_amplitude(amplitude)
+
+    @property
+    def n_units(self) -> int:
+        return self.group_index.numel()
+
+    def set_amplitude(self, amplitude: float) -> None:
+        """Set ``A`` in place (the buffer object is kept, so shared copies see it)."""
+        amplitude = float(amplitude)
+        if not amplitude >= 0.0:
+            raise ValueError(f"refinement amplitude must be >= 0, got {amplitude}")
+        self.amplitude.fill_(amplitude)
+
+    def refine(self, group_action: torch.Tensor, unit_weight: torch.Tensor) -> torch.Tensor:
+        unit_group = group_action.index_select(-1, self.group_index)
+        return (unit_group * (1.0 + self.amplitude * unit_weight)).clamp(0.0, 1.0)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        exc = self.refine(tensordict.get(self.in_keys[0]), tensordict.get(self.in_keys[1]))
+        tensordict.set(self.out_keys[0], exc)
+        return tensordict

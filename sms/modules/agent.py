@@ -1,0 +1,217 @@
+"""``make_agent``: the hierarchical SAC agent (policy, loss, target updater) sized from specs.
+
+Keys: observations ``("observation", <sense>)``, privileged critic-only state
+``("state", <name>)``; actions ``("action", "group")`` (K), ``("action", "unit")``
+(N) and ``("action", "excitation")`` (N, in [0, 1]) which the env applies.
+Flat SAC is ``group_index = arange(N)`` (grouping ``none``) with amplitude 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from tensordict.utils import unravel_key
+from torchrl.data import Composite
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import SoftUpdate
+
+from sms.modules.actor import (
+    EXCITATION_KEY,
+    GROUP_ACTION_KEY,
+    UNIT_ACTION_KEY,
+    ActionRefinement,
+    HierarchicalActorNet,
+    make_probabilistic_actor,
+)
+from sms.modules.critic import make_qvalue
+from sms.modules.encoders import ACTIVATIONS, EncoderConfig, NestedKey
+from sms.modules.loss import HierarchicalSACLoss
+
+OBSERVATION = "observation"
+STATE = "state"
+
+
+@dataclass
+class AgentConfig:
+    """Network sizes and SAC settings; the Hydra group ``model`` mirrors it."""
+
+    actor_hidden: list[int] = field(default_factory=list)  # hidden layers of each head after the trunk ([]: linear)
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 256])  # Q network layers after its encoders
+    trunk_size: int = 256  # width of the actor trunk over the sense encodings (shared by both heads)
+    trunk_layers: int = 2  # depth of the actor trunk
+    activation: str = "relu"  # a key of sms.modules.encoders.ACTIVATIONS
+    encoder: str = "mlp"  # default sense encoder (a key of sms.modules.encoders.ENCODERS)
+    encoder_hidden: list[int] = field(default_factory=lambda: [64])  # hidden layers of the default encoder
+    encoder_out: int = 64  # encoding width of the default encoder
+    encoders: dict[str, EncoderConfig] = field(default_factory=dict)  # per-sense overrides ("touch", "state.com")
+    init_alpha: float = 1.0  # initial entropy temperature of each head
+    target_entropy_group: float | None = None  # target entropy of the group head (None: -K)
+    target_entropy_unit: float | None = None  # target entropy of the unit head (None: -N)
+    refinement_max: float = 0.5  # cap on the amplitude A a stage schedule sets (0: flat SAC)
+    tau: float = 0.005  # Polyak factor of the target critics
+    gamma: float = 0.99  # discount
+    num_qvalue_nets: int = 2  # twin critics
+    loss_function: str = "l2"  # critic regression loss (l2, l1, smooth_l1)
+
+    @property
+    def default_encoder(self) -> EncoderConfig:
+        return EncoderConfig(name=self.encoder, hidden=list(self.encoder_hidden), out_features=self.encoder_out)
+
+    @property
+    def trunk(self) -> list[int]:
+        return [self.trunk_size] * self.trunk_layers
+
+
+@dataclass
+class Agent:
+    """What the trainer needs: the policy, the loss, the target updater."""
+
+    actor: TensorDictSequential  # ProbabilisticActor + ActionRefinement; writes ("action","excitation")
+    loss: HierarchicalSACLoss
+    target_updater: SoftUpdate
+    refinement: ActionRefinement
+    config: AgentConfig
+
+    @property
+    def probabilistic_actor(self) -> ProbabilisticActor:
+        return self.actor[0]
+
+    @property
+    def refinement_amplitude(self) -> float:
+        return float(self.refinement.amplitude)
+
+    def set_refinement_amplitude(self, amplitude: float) -> float:
+        """Set A from the stage schedule, capped at ``config.refinement_max``; returns the A applied."""
+        if not float(amplitude) >= 0.0:
+            raise ValueError(f"refinement amplitude must be >= 0, got {amplitude}")
+        applied = min(float(amplitude), self.config.refinement_max)
+        self.refinement.set_amplitude(applied)
+        return applied
+
+    def optimizers(self, lr: float = 3e-4, *, weight_decay: float = 0.0, critic_lr: float | None = None,
+                   alpha_lr: float | None = None) -> dict[str, torch.optim.Optimizer]:
+        """Adam for ``actor`` (encoders, trunk, both heads), ``critic`` (twin Qs), ``alpha`` (both temperatures).
+
+        ``weight_decay`` applies to the networks, never to the temperatures.
+        """
+        opts = {
+            "actor": torch.optim.Adam(list(self.loss.actor_network_params.values(True, True)), lr=lr,
+                                      weight_decay=weight_decay),
+            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.values(True, True)),
+                                       lr=lr if critic_lr is None else critic_lr, weight_decay=weight_decay),
+        }
+        if isinstance(self.loss.log_alpha, torch.nn.Parameter):
+            opts["alpha"] = torch.optim.Adam([self.loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
+        return opts
+
+    def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer]) -> TensorDictBase:
+        """One SAC update on a (relabelled) batch: losses, one backward, optimiser steps, target update.
+
+        A single backward of the summed losses is exact: each loss moves only its own parameters.
+        """
+        losses = self.loss(batch)
+        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        for opt in optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for opt in optimizers.values():
+            opt.step()
+        self.target_updater.step()
+        return losses.detach()
+
+
+def spec_entries(spec: Composite | None, root: str) -> dict[tuple, torch.Size]:
+    """Leaves of ``spec`` under ``root`` (``"observation"`` or ``"state"``) -> per-sample feature shape.
+
+    ``spec`` may hold ``root`` as a sub-spec (an env's ``observation_spec``) or be
+    that sub-spec itself; batch dimensions of ``spec`` are dropped.
+    """
+    if spec is None:
+        return {}
+    batch_dims = len(spec.shape)
+    sub = spec[root] if root in spec.keys() else spec
+    return {
+        unravel_key((root, key)): leaf.shape[batch_dims:]
+        for key, leaf in sub.items(include_nested=True, leaves_only=True)
+    }
+
+
+def _resolve(keys: Sequence[NestedKey] | None, available: dict[tuple, torch.Size], default: list[tuple],
+             what: str) -> list[tuple]:
+    if keys is None:
+        return default
+    out = []
+    for k in keys:
+        key = (OBSERVATION, k) if isinstance(k, str) else unravel_key(tuple(k))
+        if key not in available:
+            raise KeyError(f"{what} key {key} is not in the specs; available: {sorted(available)}")
+        out.append(key)
+    if not out:
+        raise ValueError(f"no {what} keys given")
+    return out
+
+
+def make_agent(observation_spec: Composite, n_units: int, group_index: torch.Tensor, cfg: AgentConfig,
+               state_spec: Composite | None = None, actor_keys: Sequence[NestedKey] | None = None,
+               critic_keys: Sequence[NestedKey] | None = None, *,
+               device: torch.device | str | None = None) -> Agent:
+    """Build the hierarchical SAC agent.
+
+    Args:
+        observation_spec: the env's observation spec (entries ``("observation", sense)``,
+            optionally ``("state", name)``), or the observation sub-spec itself.
+        n_units: N, the number of muscle-tendon units (the excitation size).
+        group_index: LongTensor (N,) unit -> group, using every group of ``0..K-1``.
+        cfg: network and SAC settings.
+        state_spec: privileged critic-only state (or taken from ``observation_spec["state"]``).
+        actor_keys: entries the actor sees (sense names or full keys); default: all observations.
+        critic_keys: entries the critics see; default: all observations and all state.
+    """
+    group_index = torch.as_tensor(group_index, dtype=torch.long)
+    if group_index.shape != (n_units,):
+        raise ValueError(f"group_index has shape {tuple(group_index.shape)}, expected ({n_units},)")
+    n_groups = int(group_index.max()) + 1
+    if torch.unique(group_index).numel() != n_groups or int(group_index.min()) != 0:
+        raise ValueError("group_index must use every group 0..K-1")
+
+    if state_spec is None and STATE in observation_spec.keys():
+        state_spec = observation_spec[STATE]
+    if OBSERVATION in observation_spec.keys():
+        observation_spec = observation_spec[OBSERVATION]
+    obs = spec_entries(observation_spec, OBSERVATION)
+    state = spec_entries(state_spec, STATE)
+    available = {**obs, **state}
+    if not obs:
+        raise ValueError("observation_spec holds no ('observation', ...) entries")
+    actor_keys = _resolve(actor_keys, available, list(obs), "actor")
+    critic_keys = _resolve(critic_keys, available, list(obs) + list(state), "critic")
+    activation = ACTIVATIONS.get(cfg.activation)
+
+    net = HierarchicalActorNet(
+        actor_keys, [available[k] for k in actor_keys], n_groups, n_units, trunk=cfg.trunk, head=cfg.actor_hidden,
+        encoders=cfg.encoders, default_encoder=cfg.default_encoder, activation=activation,
+    )
+    prob_actor = make_probabilistic_actor(net, actor_keys, n_groups, n_units)
+    refinement = ActionRefinement(group_index)
+    qvalues = [
+        make_qvalue(critic_keys, [available[k] for k in critic_keys], n_units, hidden=cfg.critic_hidden,
+                    encoders=cfg.encoders, default_encoder=cfg.default_encoder, activation=activation)
+        for _ in range(cfg.num_qvalue_nets)
+    ]
+    if device is not None:
+        prob_actor, refinement = prob_actor.to(device), refinement.to(device)
+        qvalues = [q.to(device) for q in qvalues]
+    loss = HierarchicalSACLoss(
+        prob_actor, qvalues, refinement, target_entropy_group=cfg.target_entropy_group,
+        target_entropy_unit=cfg.target_entropy_unit, alpha_init=cfg.init_alpha,
+        num_qvalue_nets=cfg.num_qvalue_nets, loss_function=cfg.loss_function,
+    )
+    loss.make_value_estimator(gamma=cfg.gamma)
+    target_updater = SoftUpdate(loss, tau=cfg.tau)
+    # the collector policy writes the three actions only (no distribution parameters in the replay buffer)
+    actor = TensorDictSequential(prob_actor, refinement,
+                                 selected_out_keys=[GROUP_ACTION_KEY, UNIT_ACTION_KEY, EXCITATION_KEY])
+    return Agent(actor=actor, loss=loss, target_updater=target_updater, refinement=refinement, config=cfg)

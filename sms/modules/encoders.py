@@ -1,0 +1,135 @@
+"""Per-sense encoders and the multi-sense encoder that feeds a trunk.
+
+Every observation entry (``("observation", <sense>)``, or privileged
+``("state", <name>)`` for the critics) gets its own encoder, built from the
+entry's spec by a factory in :data:`ENCODERS`.  A factory has the signature::
+
+    factory(in_shape: torch.Size, cfg: EncoderConfig, activation: type[nn.Module]) -> nn.Module
+
+and returns a module mapping ``(*batch, *in_shape)`` to ``(*batch, out_features)``
+with an ``out_features`` attribute.  Adding an encoder (e.g. the frozen vision
+encoder) is one registered factory plus one YAML file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import torch
+from torch import nn
+
+from sms.registry import Registry
+
+NestedKey = str | tuple[str, ...]
+
+ACTIVATIONS: Registry[type[nn.Module]] = Registry("activation")
+for _name, _cls in {
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "tanh": nn.Tanh,
+    "silu": nn.SiLU,
+    "gelu": nn.GELU,
+    "leaky_relu": nn.LeakyReLU,
+}.items():
+    ACTIVATIONS.register(_name, _cls)
+
+
+@dataclass
+class EncoderConfig:
+    """How one observation entry is encoded."""
+
+    name: str = "mlp"  # a key of ENCODERS
+    hidden: list[int] = field(default_factory=lambda: [64])  # hidden layer sizes (mlp)
+    out_features: int = 64  # size of the encoding (mlp)
+    params: dict[str, Any] = field(default_factory=dict)  # extra options of other encoders
+
+
+EncoderFactory = Callable[[torch.Size, EncoderConfig, type[nn.Module]], nn.Module]
+ENCODERS: Registry[EncoderFactory] = Registry("encoder")
+
+
+def mlp(in_features: int, hidden: Sequence[int], out_features: int | None,
+        activation: type[nn.Module], final_activation: bool = False) -> nn.Sequential:
+    """Linear layers of sizes ``hidden`` (each followed by ``activation``), then an optional output layer."""
+    layers: list[nn.Module] = []
+    width = in_features
+    for h in hidden:
+        layers += [nn.Linear(width, h), activation()]
+        width = h
+    if out_features is not None:
+        layers.append(nn.Linear(width, out_features))
+        if final_activation:
+            layers.append(activation())
+        width = out_features
+    net = nn.Sequential(*layers)
+    net.out_features = width
+    return net
+
+
+class _Flatten(nn.Module):
+    """Flattens the trailing feature dimensions of one entry (none for vectors)."""
+
+    def __init__(self, in_shape: torch.Size):
+        super().__init__()
+        self.n_dims = len(in_shape)
+        self.out_features = int(in_shape.numel())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.n_dims == 1:
+            return x
+        if self.n_dims == 0:
+            return x.unsqueeze(-1)
+        return x.flatten(-self.n_dims)
+
+
+@ENCODERS.register("mlp")
+def mlp_encoder(in_shape: torch.Size, cfg: EncoderConfig, activation: type[nn.Module]) -> nn.Module:
+    """Flatten, then an MLP ending in ``activation`` (so the trunk sees bounded-below features)."""
+    flat = _Flatten(in_shape)
+    net = mlp(flat.out_features, cfg.hidden, cfg.out_features, activation, final_activation=True)
+    seq = nn.Sequential(flat, net)
+    seq.out_features = net.out_features
+    return seq
+
+
+@ENCODERS.register("identity")
+def identity_encoder(in_shape: torch.Size, cfg: EncoderConfig, activation: type[nn.Module]) -> nn.Module:
+    """The raw entry, flattened: for small senses that need no encoding of their own."""
+    return _Flatten(in_shape)
+
+
+def encoder_config_for(key: NestedKey, encoders: Mapping[str, EncoderConfig],
+                       default: EncoderConfig) -> EncoderConfig:
+    """The config of the entry ``key``: ``encoders`` is looked up by the dotted key
+    (``"state.com"``), then by the last name (``"joint_pos"``), else ``default``."""
+    key = (key,) if isinstance(key, str) else tuple(key)
+    for name in (".".join(key), key[-1]):
+        if name in encoders:
+            return encoders[name]
+    return default
+
+
+class MultiEncoder(nn.Module):
+    """Encodes each entry with its own encoder and concatenates the encodings.
+
+    Called with the entries as positional tensors, in the order of ``keys``.
+    """
+
+    def __init__(self, keys: Sequence[NestedKey], shapes: Sequence[torch.Size],
+                 encoders: Mapping[str, EncoderConfig], default: EncoderConfig,
+                 activation: type[nn.Module]):
+        super().__init__()
+        if not keys:
+            raise ValueError("MultiEncoder needs at least one input entry")
+        self.keys = list(keys)
+        self.encoders = nn.ModuleList(
+            ENCODERS.get(encoder_config_for(k, encoders, default).name)(
+                torch.Size(s), encoder_config_for(k, encoders, default), activation)
+            for k, s in zip(keys, shapes)
+        )
+        self.out_features = sum(e.out_features for e in self.encoders)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        if len(self.encoders) == 1:
+            return self.encoders[0](inputs[0])
+        return torch.cat([enc(x) for enc, x in zip(self.encoders, inputs)], dim=-1)

@@ -1,0 +1,283 @@
+"""Grouping strategies: which muscle-tendon units share a group action.
+
+Each strategy in :data:`GROUPINGS` is a callable::
+
+    strategy(muscle_names: list[str], regions: list[str] | None, **params) -> Grouping
+
+``Grouping.group_index[i]`` is the group of unit ``i`` (the ``g`` of the action
+refinement).  Strategies:
+
+* ``none``: every unit its own group (K = N: flat SAC).
+* ``anatomical``: the split units of one anatomical muscle form a group (the
+  deltoid heads ``DELT1..3``, the multifidus fascicles of one level, the heads of
+  biceps femoris ...), never mixing sides.  With ``k=<int>``, groups of one
+  functional compartment and side are merged (smallest neighbouring pair
+  first) until K groups remain.
+* ``file``: read from a YAML/JSON mapping unit name -> group name (``path=``).
+
+Sides follow myo-sim names: suffix ``_r`` / ``_l``.  MyoArm's right-arm names
+carry no suffix; an unsuffixed name whose ``_l`` twin is present is taken as
+the right side (and one whose ``_r`` twin is present as the left), so
+``DELT1`` and ``DELT1_l`` are never grouped.  Names without side or twin are
+midline/unsided and never grouped with sided units either.  A prefix up to the
+last ``/`` (attached sub-models) is ignored when parsing names.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import torch
+
+from sms.registry import Registry
+
+
+@dataclass(frozen=True)
+class Grouping:
+    """Unit -> group assignment: ``group_index`` (LongTensor N), ``names`` (K group names)."""
+
+    group_index: torch.Tensor
+    names: list[str]
+    unit_names: list[str]
+
+    def __post_init__(self):
+        gi = self.group_index
+        if gi.dtype != torch.long or gi.ndim != 1 or gi.numel() != len(self.unit_names):
+            raise ValueError("group_index must be a LongTensor with one entry per unit")
+        if gi.numel() and (int(gi.min()) < 0 or int(gi.max()) >= len(self.names)):
+            raise ValueError("group_index out of range of the group names")
+        if torch.unique(gi).numel() != len(self.names):
+            raise ValueError("every group must hold at least one unit")
+
+    @property
+    def k(self) -> int:
+        return len(self.names)
+
+    @property
+    def n(self) -> int:
+        return len(self.unit_names)
+
+    def members(self, group: int | str) -> list[str]:
+        g = self.names.index(group) if isinstance(group, str) else group
+        return [u for u, gi in zip(self.unit_names, self.group_index.tolist()) if gi == g]
+
+    def to_mapping(self) -> dict[str, str]:
+        """Unit name -> group name (the format :func:`load_grouping_file` reads)."""
+        return {u: self.names[g] for u, g in zip(self.unit_names, self.group_index.tolist())}
+
+    def save(self, path: str | Path) -> None:
+        """Write the unit -> group mapping as YAML (``.yaml``/``.yml``) or JSON."""
+        path = Path(path)
+        mapping = self.to_mapping()
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            path.write_text(yaml.safe_dump(mapping, sort_keys=False))
+        else:
+            path.write_text(json.dumps(mapping, indent=1))
+
+    @classmethod
+    def from_labels(cls, unit_names: Sequence[str], labels: Sequence[str]) -> "Grouping":
+        """Groups from one label per unit, numbered in order of first appearance."""
+        order: dict[str, int] = {}
+        index = [order.setdefault(lab, len(order)) for lab in labels]
+        return cls(torch.tensor(index, dtype=torch.long), list(order), list(unit_names))
+
+
+Strategy = Callable[..., Grouping]
+GROUPINGS: Registry[Strategy] = Registry("grouping strategy")
+
+
+def make_grouping(strategy: str, muscle_names: Sequence[str], regions: Sequence[str] | None = None,
+                  **params) -> Grouping:
+    """Run the registered ``strategy`` on the unit names."""
+    return GROUPINGS.get(strategy)(list(muscle_names), None if regions is None else list(regions), **params)
+
+
+@GROUPINGS.register("none")
+def no_grouping(muscle_names: list[str], regions: list[str] | None = None) -> Grouping:
+    """Every unit its own group: K = N, identity index (flat SAC)."""
+    return Grouping(torch.arange(len(muscle_names)), list(muscle_names), list(muscle_names))
+
+
+# ---- anatomical ----------------------------------------------------------------------
+# (pattern on the side-less name, anatomical muscle or None for "the unit's own name", compartment)
+# Compartments are functional: groups of one compartment and side may be merged to reach a target K.
+_RULES: list[tuple[str, str | None, str]] = [
+    # trunk (MyoBack / lumbar spine)
+    (r"Ps_.*|psoas", "psoas_major", "hip_flexor"),
+    (r"iliacus", None, "hip_flexor"),
+    (r"rect_abd", "rectus_abdominis", "abdominal"),
+    (r"EO\d+", "external_oblique", "abdominal"),
+    (r"IO\d+", "internal_oblique", "abdominal"),
+    (r"IL_L\d+", "iliocostalis_lumborum_pars_lumborum", "erector_spinae"),
+    (r"IL_R\d+", "iliocostalis_lumborum_pars_thoracis", "erector_spinae"),
+    (r"LTpT_.*", "longissimus_thoracis_pars_thoracis", "erector_spinae"),
+    (r"LTpL_.*", "longissimus_thoracis_pars_lumborum", "erector_spinae"),
+    (r"QL_(?P<layer>post|mid|ant)_.*", "quadratus_lumborum_{layer}", "quadratus_lumborum"),
+    (r"MF_m(?P<level>\d+).*", "multifidus_m{level}", "multifidus"),
+    # shoulder and arm (MyoArm)
+    (r"DELT\d", "deltoid", "shoulder"),
+    (r"PECM\d", "pectoralis_major", "shoulder"),
+    (r"LAT\d", "latissimus_dorsi", "shoulder"),
+    (r"TMAJ|CORB", None, "shoulder"),
+    (r"SUPSP|INFSP|SUBSC|TMIN", None, "rotator_cuff"),
+    (r"TRI(long|lat|med)", "triceps_brachii", "elbow_extensor"),
+    (r"ANC", None, "elbow_extensor"),
+    (r"BIC(long|short)", "biceps_brachii", "elbow_flexor"),
+    (r"BRA|BRD", None, "elbow_flexor"),
+    (r"SUP|PT|PQ", None, "forearm_rotator"),
+    (r"FCR|FCU|PL", None, "wrist_flexor"),
+    (r"ECRL|ECRB|ECU", None, "wrist_extensor"),
+    (r"FDS\d", "flexor_digitorum_superficialis", "finger_flexor"),
+    (r"FDP\d", "flexor_digitorum_profundus", "finger_flexor"),
+    (r"FPL", None, "finger_flexor"),
+    (r"EDC\d", "extensor_digitorum", "finger_extensor"),
+    (r"EDM|EIP|EPL|EPB|APL", None, "finger_extensor"),
+    (r"OP|RI\d|LU_RB\d|UI_UB\d", None, "hand_intrinsic"),
+    # hip and leg (MyoLegs)
+    (r"glmax\d", "gluteus_maximus", "gluteal"),
+    (r"glmed\d", "gluteus_medius", "gluteal"),
+    (r"glmin\d", "gluteus_minimus", "gluteal"),
+    (r"piri|tfl", None, "gluteal"),
+    (r"addmag(Dist|Isch|Mid|Prox)", "adductor_magnus", "thigh_medial"),
+    (r"addbrev|addlong|grac", None, "thigh_medial"),
+    (r"recfem|vasint|vaslat|vasmed|sart", None, "thigh_anterior"),
+    (r"bf(lh|sh)", "biceps_femoris", "thigh_posterior"),
+    (r"semimem|semiten", None, "thigh_posterior"),
+    (r"gas(lat|med)", "gastrocnemius", "leg_posterior"),
+    (r"soleus|tibpost|fdl|fhl", None, "leg_posterior"),
+    (r"tibant|edl|ehl", None, "leg_anterior"),
+    (r"per(brev|long)", None, "leg_lateral"),
+]
+_COMPILED = [(re.compile(p), m, c) for p, m, c in _RULES]
+_SIDE = re.compile(r"(?P<base>.+)_(?P<side>[rl])$")
+UNKNOWN_COMPARTMENT = "other"  # prefix of the compartment of muscles no rule knows
+
+
+def parse_unit(name: str, present: set[str] = frozenset()) -> tuple[str, str, str]:
+    """``(anatomical muscle, side, compartment)`` of a unit name.
+
+    ``present`` holds the (prefix-less) names of all units, used to infer the
+    side of unsuffixed names from their ``_l`` / ``_r`` twins.
+    """
+    short = name.rsplit("/", 1)[-1]
+    m = _SIDE.fullmatch(short)
+    if m:
+        base, side = m["base"], m["side"]
+    else:
+        base = short
+        side = "r" if f"{short}_l" in present else "l" if f"{short}_r" in present else ""
+    for pattern, muscle, compartment in _COMPILED:
+        hit = pattern.fullmatch(base)
+        if hit:
+            return (base if muscle is None else muscle.format(**hit.groupdict())), side, compartment
+    return base, side, f"{UNKNOWN_COMPARTMENT}:{base}"  # unknown muscles are never merged
+
+
+def _group_name(muscle: str, side: str) -> str:
+    return f"{muscle}_{side}" if side else muscle
+
+
+@GROUPINGS.register("anatomical")
+def anatomical_grouping(muscle_names: list[str], regions: list[str] | None = None, k: int | None = None) -> Grouping:
+    """Units of one anatomical muscle and side form a group; ``k`` merges within compartment and side.
+
+    ``regions`` (one label per unit), when given, replaces the built-in
+    functional compartments for the merging.
+    """
+    if regions is not None and len(regions) != len(muscle_names):
+        raise ValueError(f"{len(regions)} regions for {len(muscle_names)} units")
+    present = {n.rsplit("/", 1)[-1] for n in muscle_names}
+    parsed = [parse_unit(n, present) for n in muscle_names]
+    labels = [_group_name(m, s) for m, s, _ in parsed]
+    grouping = Grouping.from_labels(muscle_names, labels)
+    if k is None:
+        return grouping
+    compartments = [c for _, _, c in parsed] if regions is None else list(regions)
+    buckets = {}
+    for i, g in enumerate(grouping.group_index.tolist()):
+        # a group's bucket is that of its first unit; groups never straddle sides
+        buckets.setdefault(g, (compartments[i], parsed[i][1]))
+    return _merge_to_k(grouping, buckets, int(k))
+
+
+def _merge_to_k(grouping: Grouping, buckets: Mapping[int, tuple[str, str]], k: int) -> Grouping:
+    """Merge groups sharing a bucket until ``k`` remain.
+
+    Each step merges, over all buckets, the pair of neighbouring groups (in unit
+    order: myo-sim lists related units together, e.g. one finger's intrinsics)
+    with the fewest units in total; ties go to the earliest units.
+    """
+    n_buckets = len(set(buckets.values()))
+    if not n_buckets <= k <= grouping.k:
+        raise ValueError(
+            f"target k={k} is out of reach: between {n_buckets} (one group per compartment and side) "
+            f"and {grouping.k} (anatomical groups)"
+        )
+    members: dict[int, list[int]] = {g: [] for g in range(grouping.k)}
+    for i, g in enumerate(grouping.group_index.tolist()):
+        members[g].append(i)
+    names = {g: grouping.names[g] for g in members}
+    by_bucket: dict[tuple[str, str], list[int]] = {}
+    for g in range(grouping.k):  # group ids follow first-unit order
+        by_bucket.setdefault(buckets[g], []).append(g)
+    for _ in range(grouping.k - k):
+        best = None
+        for groups in by_bucket.values():
+            for j in range(len(groups) - 1):
+                a, b = groups[j], groups[j + 1]
+                cost = (len(members[a]) + len(members[b]), members[a][0])
+                if best is None or cost < best[0]:
+                    best = (cost, groups, j)
+        _, groups, j = best
+        keep, drop = groups[j], groups.pop(j + 1)
+        members[keep] = sorted(members[keep] + members.pop(drop))
+        names[keep] = f"{names[keep]}+{names.pop(drop)}"
+    labels = [""] * grouping.n
+    for g, units in members.items():
+        for i in units:
+            labels[i] = names[g]
+    return Grouping.from_labels(grouping.unit_names, labels)
+
+
+# ---- from a file ---------------------------------------------------------------------
+def load_grouping_file(path: str | Path, muscle_names: Sequence[str]) -> Grouping:
+    """Read a YAML/JSON mapping ``unit name -> group name`` for exactly the units ``muscle_names``.
+
+    Raises ``ValueError`` naming the units the file lists that the model lacks,
+    and the model's units the file does not assign.
+    """
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        mapping = yaml.safe_load(text)
+    else:
+        mapping = json.loads(text)
+    if not isinstance(mapping, dict) or not all(isinstance(v, str) for v in mapping.values()):
+        raise ValueError(f"{path}: expected a mapping of unit name -> group name")
+    mapping = {str(k): v for k, v in mapping.items()}
+    names = list(muscle_names)
+    unknown = [u for u in mapping if u not in set(names)]
+    missing = [u for u in names if u not in mapping]
+    problems = []
+    if unknown:
+        problems.append(f"unknown units (not in the model): {', '.join(unknown)}")
+    if missing:
+        problems.append(f"units without a group: {', '.join(missing)}")
+    if problems:
+        raise ValueError(f"{path}: " + "; ".join(problems))
+    return Grouping.from_labels(names, [mapping[u] for u in names])
+
+
+@GROUPINGS.register("file")
+def file_grouping(muscle_names: list[str], regions: list[str] | None = None, path: str | None = None) -> Grouping:
+    """The grouping stored in a YAML/JSON file (``path``), checked against the unit names."""
+    if path is None:
+        raise ValueError("the 'file' grouping needs path=<yaml or json file>")
+    return load_grouping_file(path, muscle_names)

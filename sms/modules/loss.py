@@ -1,0 +1,233 @@
+"""SAC over the hierarchical (group, unit) action, reusing TorchRL's ``SACLoss`` machinery.
+
+Entropy treatment
+-----------------
+The policy is a product of two tanh-normal heads given the state,
+``pi(a_G, w | s) = pi_G(a_G | s) * pi_U(w | s)``, and the critics see the
+refined excitation ``e(a_G, w)``, a deterministic function of both.  This is
+plain SAC on the latent action ``(a_G, w)``, so the log-probability of *both*
+heads belongs in the soft value, the actor loss and the temperature loss:
+dropping the unit head's term (as a well-known implementation does, with -N as
+target entropy) leaves the unit head without any entropy regularisation and
+gives the group head a target entropy of the wrong dimension.
+
+We keep one temperature per head (``log_alpha`` has shape ``(2,)``: group,
+unit) and one target entropy per head (defaults ``-K`` and ``-N``).  With a
+single temperature, the N-dimensional unit head (N >> K) would dominate the
+entropy constraint and the group head could collapse or blow up unnoticed;
+per-head constraints keep each head's exploration calibrated to its own
+dimension (the Lagrangian of two entropy constraints gives two temperatures).
+
+While the refinement amplitude is ``A = 0`` the unit head cannot affect the
+excitation, so ``w`` is a dummy variable: its entropy would only add a
+state-dependent bonus unrelated to behaviour and perturb the shared trunk.
+The loss therefore treats the unit head as inert while ``A = 0``: it is not
+sampled for the targets, its log-probability is left out of the actor loss and
+of the soft value, and its temperature is not updated (``entropy_unit`` is
+reported as NaN).  With ``K = N``, ``g = identity`` and ``A = 0`` every output
+and gradient is then that of TorchRL's ``SACLoss`` on the group head alone.  As
+soon as the stage schedule makes ``A > 0`` the full two-head objective applies;
+the soft values then gain the unit head's entropy bonus at once, and the
+critics absorb that step like any change of the reward weights between stages.
+
+Output: ``loss_actor``, ``loss_qvalue``, ``loss_alpha`` (sum over heads) and,
+for logging, ``alpha_group``, ``alpha_unit``, ``entropy_group``, ``entropy_unit``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
+from tensordict.utils import NestedKey, unravel_key
+from torch import Tensor, nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import ProbabilisticActor
+from torchrl.modules.distributions.utils import rsample_and_log_prob
+from torchrl.objectives import SACLoss
+
+from sms.modules.actor import EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, ActionRefinement
+
+
+class HierarchicalSACLoss(SACLoss):
+    """SAC (v2, twin Q) for a group/unit actor followed by an :class:`ActionRefinement`.
+
+    Args:
+        actor_network: the ``ProbabilisticActor`` sampling ``("action","group")``
+            and ``("action","unit")`` (see :func:`sms.modules.actor.make_probabilistic_actor`).
+        qvalue_network: one Q ``TensorDictModule`` over the excitation, or a list of
+            independently initialised ones (one per Q net).
+        refinement: the refinement module shared with the collector policy; the
+            loss reads its amplitude, so ``set_amplitude`` is seen here at once.
+
+    Keyword Args:
+        target_entropy_group / target_entropy_unit: per-head target entropies;
+            ``None`` means ``-K`` / ``-N``.
+        alpha_init, min_alpha, max_alpha, fixed_alpha, num_qvalue_nets,
+        loss_function, delay_qvalue, reduction: as in ``SACLoss`` (alpha per head).
+    """
+
+    @dataclass
+    class _AcceptedKeys(SACLoss._AcceptedKeys):
+        """SAC keys; ``action`` is the excitation that the critics see."""
+
+        action: NestedKey = EXCITATION_KEY
+        group_action: NestedKey = GROUP_ACTION_KEY
+        unit_action: NestedKey = UNIT_ACTION_KEY
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network: ProbabilisticActor, qvalue_network, refinement: ActionRefinement, *,
+                 target_entropy_group: float | None = None, target_entropy_unit: float | None = None,
+                 alpha_init: float = 1.0, min_alpha: float | None = None, max_alpha: float | None = None,
+                 fixed_alpha: bool = False, num_qvalue_nets: int = 2, loss_function: str = "l2",
+                 delay_qvalue: bool = True, reduction: str | None = None, deactivate_vmap: bool = False):
+        spec = actor_network.spec
+        n_groups = spec[GROUP_ACTION_KEY].shape[-1]
+        n_units = spec[UNIT_ACTION_KEY].shape[-1]
+        if refinement.n_units != n_units:
+            raise ValueError(f"refinement maps {refinement.n_units} units, the unit head has {n_units}")
+        super().__init__(
+            actor_network, qvalue_network, num_qvalue_nets=num_qvalue_nets, loss_function=loss_function,
+            alpha_init=alpha_init, min_alpha=min_alpha, max_alpha=max_alpha, fixed_alpha=fixed_alpha,
+            target_entropy=0.0, delay_actor=False, delay_qvalue=delay_qvalue, reduction=reduction,
+            deactivate_vmap=deactivate_vmap, scalar_output_mode="exclude" if reduction == "none" else None,
+        )
+        self.set_keys(action=EXCITATION_KEY, log_prob=None)
+        self.n_groups, self.n_units = n_groups, n_units
+        self.refinement = refinement
+        device = self.alpha_init.device
+        targets = torch.tensor([
+            -float(n_groups) if target_entropy_group is None else float(target_entropy_group),
+            -float(n_units) if target_entropy_unit is None else float(target_entropy_unit),
+        ], device=device)
+        del self._target_entropy  # SACLoss keeps a lazy float here
+        self.register_buffer("_target_entropy", targets)
+        log_alpha = torch.full((2,), math.log(alpha_init), device=device)
+        if fixed_alpha:
+            self.log_alpha = log_alpha  # replaces SACLoss's scalar buffer
+        else:
+            self.log_alpha = nn.Parameter(log_alpha)
+
+    # ---- keys and buffers -------------------------------------------------------------
+    @property
+    def target_entropy(self) -> Tensor:
+        """Target entropies ``(group, unit)``."""
+        return self._target_entropy
+
+    def _set_in_keys(self):
+        critic_obs = [k for k in self.qvalue_network.in_keys if k != EXCITATION_KEY]
+        keys = {
+            EXCITATION_KEY,
+            *(("next", getattr(self.tensor_keys, k)) for k in ("reward", "done", "terminated")),
+            *self.actor_network.in_keys,
+            *critic_obs,
+            *(("next", k) for k in self.actor_network.in_keys),
+            *(("next", k) for k in critic_obs),
+        }
+        self._in_keys = sorted({unravel_key(k) for k in keys}, key=str)
+
+    @property
+    def out_keys(self):
+        if self._out_keys is None:
+            self._out_keys = ["loss_actor", "loss_qvalue", "loss_alpha", "alpha_group", "alpha_unit",
+                              "entropy_group", "entropy_unit"]
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values):
+        self._out_keys = values
+
+    def unit_active(self) -> bool:
+        """Whether the unit head affects the excitation (``A > 0``)."""
+        return bool(self.refinement.amplitude > 0)
+
+    # ---- sampling ---------------------------------------------------------------------
+    def _draw(self, tensordict: TensorDictBase, with_unit: bool):
+        """Sample (group, unit) with reparametrisation; returns excitation and per-head log-probs.
+
+        The group head is always drawn first, so with K = N the random stream is
+        consumed exactly as by a flat SAC actor.  Without ``with_unit`` the unit
+        head is not drawn and the excitation is ``a_G[g]``.
+        """
+        with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
+            self.actor_network, preserve_module_state=False
+        ):
+            dist = self.actor_network.get_dist(tensordict)
+        group, lp_group = rsample_and_log_prob(dist.dists[self.tensor_keys.group_action])
+        if with_unit:
+            unit, lp_unit = rsample_and_log_prob(dist.dists[self.tensor_keys.unit_action])
+            excitation = self.refinement.refine(group, unit)
+        else:
+            lp_unit = None
+            excitation = group.index_select(-1, self.refinement.group_index)
+        return excitation, lp_group, lp_unit
+
+    # ---- losses -----------------------------------------------------------------------
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        weights = self._maybe_get_priority_weight(tensordict)
+        active = self.unit_active()
+        excitation, lp_group, lp_unit = self._draw(tensordict, active)
+        td_q = tensordict.select(*self.qvalue_network.in_keys, strict=False)
+        td_q.set(self.tensor_keys.action, excitation)
+        td_q = self._vmap_qnetworkN0(td_q, self._cached_detached_qvalue_params)
+        min_q = td_q.get(self.tensor_keys.state_action_value).min(0)[0].squeeze(-1)
+        alpha = self._alpha
+        loss_actor = alpha[0] * lp_group - min_q
+        if active:
+            loss_actor = loss_actor + alpha[1] * lp_unit
+        loss_actor = self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights)
+        return loss_actor, {"log_prob_group": lp_group.detach(),
+                            "log_prob_unit": None if lp_unit is None else lp_unit.detach()}
+
+    def _compute_target_v2(self, tensordict: TensorDictBase) -> Tensor:
+        tensordict = tensordict.clone(False)
+        with torch.no_grad():
+            active = self.unit_active()
+            next_td = tensordict.get("next").copy()
+            excitation, lp_group, lp_unit = self._draw(next_td, active)
+            next_td.set(self.tensor_keys.action, excitation)
+            next_td = self._vmap_qnetworkN0(next_td, self.target_qvalue_network_params)
+            q = next_td.get(self.tensor_keys.state_action_value)
+            alpha = self._alpha
+            entropy_bonus = alpha[0] * lp_group
+            if active:
+                entropy_bonus = entropy_bonus + alpha[1] * lp_unit
+            if q.shape[-lp_group.ndim:] != lp_group.shape:
+                entropy_bonus = entropy_bonus.unsqueeze(-1)
+            next_value = (q - entropy_bonus).min(0)[0]
+            tensordict.set(("next", self.value_estimator.tensor_keys.value), next_value)
+            return self.value_estimator.value_estimate(tensordict).squeeze(-1)
+
+    def alpha_loss(self, log_prob_group: Tensor, log_prob_unit: Tensor | None = None) -> Tensor:
+        """Temperature loss, summed over the heads; the unit head counts only when given (``A > 0``).
+
+        Log-probabilities are detached samples' scores, shape ``(*batch,)``.
+        """
+        loss = -self.log_alpha[0] * (log_prob_group + self.target_entropy[0])
+        if log_prob_unit is not None:
+            loss = loss - self.log_alpha[1] * (log_prob_unit + self.target_entropy[1])
+        return loss
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loss_qvalue, value_metadata = self.qvalue_v2_loss(tensordict)
+        loss_actor, meta = self.actor_loss(tensordict)
+        lp_group, lp_unit = meta["log_prob_group"], meta["log_prob_unit"]
+        loss_alpha = self._reduce_loss(
+            self.alpha_loss(lp_group, lp_unit), tensordict=tensordict,
+            weights=self._maybe_get_priority_weight(tensordict),
+        )
+        tensordict.set(self.tensor_keys.priority, value_metadata["td_error"])
+        if loss_actor.shape != loss_qvalue.shape:
+            raise RuntimeError(f"Losses shape mismatch: {loss_actor.shape}, {loss_qvalue.shape}")
+        out = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_alpha": loss_alpha}
+        if self.reduction == "none":
+            return TensorDict(out, batch_size=tensordict.batch_size)
+        alpha = self._alpha
+        entropy_unit = -lp_unit.mean() if lp_unit is not None else torch.full_like(loss_alpha, float("nan"))
+        out.update(alpha_group=alpha[0], alpha_unit=alpha[1], entropy_group=-lp_group.mean(),
+                   entropy_unit=entropy_unit)
+        return TensorDict(out, batch_size=[])

@@ -1,0 +1,368 @@
+"""Hierarchical actor, refinement, critics and loss: flat-SAC equivalence, gradient isolation, entropy."""
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from sms.modules import (
+    ENCODERS,
+    EXCITATION_KEY,
+    GROUP_ACTION_KEY,
+    UNIT_ACTION_KEY,
+    ActionRefinement,
+    AgentConfig,
+    EncoderConfig,
+    make_agent,
+)
+from sms.modules.encoders import ACTIVATIONS
+from sms.modules.reference import flat_sac_reference
+
+N, K, B = 10, 4, 8
+SMALL = dict(actor_hidden=[], critic_hidden=[16], trunk_size=16, trunk_layers=1, encoder_hidden=[8],
+             encoder_out=8)
+
+
+def obs_spec(n=N, batch=()):
+    return Composite(
+        observation=Composite(joint_pos=Unbounded((*batch, 5)), muscle_length=Unbounded((*batch, n)),
+                              touch=Unbounded((*batch, 2, 3)), shape=batch),
+        shape=batch,
+    )
+
+
+def state_spec(batch=()):
+    return Composite(state=Composite(com=Unbounded((*batch, 3)), shape=batch), shape=batch)
+
+
+def group_index(n=N, k=K):
+    return torch.arange(n) % k
+
+
+def batch_for(agent_spec, n=N, b=B, state=None):
+    data = agent_spec.rand((b,))
+    nxt = agent_spec.rand((b,))
+    if state is not None:
+        data.update(state.rand((b,)))
+        nxt.update(state.rand((b,)))
+    data["action"] = TensorDict(excitation=torch.rand(b, n), batch_size=[b])
+    nxt.update({"reward": torch.randn(b, 1), "done": torch.zeros(b, 1, dtype=torch.bool),
+                "terminated": torch.zeros(b, 1, dtype=torch.bool)})
+    data["next"] = nxt
+    return data
+
+
+def agent_for(k=K, amplitude=0.0, **cfg):
+    torch.manual_seed(0)
+    agent = make_agent(obs_spec(), N, group_index(N, k), AgentConfig(**{**SMALL, **cfg}))
+    agent.set_refinement_amplitude(amplitude)
+    return agent
+
+
+# ---------------------------------------------------------------- encoders and sizing
+@pytest.mark.parametrize("name", ENCODERS.names())
+@pytest.mark.parametrize("shape", [(7,), (2, 3)])
+def test_every_encoder_builds_from_a_shape(name, shape):
+    enc = ENCODERS.get(name)(torch.Size(shape), EncoderConfig(name=name, hidden=[5], out_features=4), torch.nn.ReLU)
+    out = enc(torch.randn(3, 2, *shape))
+    assert out.shape == (3, 2, enc.out_features)
+
+
+@pytest.mark.parametrize("activation", ACTIVATIONS.names())
+def test_networks_are_sized_from_specs(activation):
+    spec, n = obs_spec(n=13), 13
+    agent = make_agent(spec, n, torch.arange(n) // 2, AgentConfig(**SMALL, activation=activation),
+                       state_spec=state_spec())
+    td = agent.actor(spec.rand((3,)))
+    assert td[GROUP_ACTION_KEY].shape == (3, 7)
+    assert td[UNIT_ACTION_KEY].shape == (3, n)
+    assert td[EXCITATION_KEY].shape == (3, n)
+    # critics see the privileged state, the actor does not
+    assert ("state", "com") in agent.loss.qvalue_network.in_keys
+    # without privileged state, the critics see exactly the observations
+    plain = make_agent(spec["observation"], N, group_index(), AgentConfig(**SMALL))
+    assert set(plain.loss.qvalue_network.in_keys) == {*spec.keys(True, True), EXCITATION_KEY}
+    assert ("state", "com") not in agent.probabilistic_actor.in_keys
+
+
+def test_specs_with_env_batch_dims_and_sub_specs():
+    spec, st = obs_spec(batch=(4,)), state_spec(batch=(4,))
+    agent = make_agent(spec["observation"], N, group_index(), AgentConfig(**SMALL), state_spec=st["state"])
+    td = agent.actor(spec.rand())
+    assert td[EXCITATION_KEY].shape == (4, N)
+    assert ("state", "com") in agent.loss.qvalue_network.in_keys
+    # a full observation spec holding both "observation" and "state"
+    full = spec.clone().update(st)
+    both = make_agent(full, N, group_index(), AgentConfig(**SMALL))
+    assert set(both.loss.qvalue_network.in_keys) == set(agent.loss.qvalue_network.in_keys)
+
+
+def test_actor_and_critic_keys_select_entries():
+    agent = make_agent(obs_spec(), N, group_index(), AgentConfig(**SMALL), state_spec=state_spec(),
+                       actor_keys=["joint_pos"], critic_keys=[("observation", "joint_pos"), ("state", "com")])
+    assert agent.probabilistic_actor.in_keys == [("observation", "joint_pos")]
+    assert set(agent.loss.qvalue_network.in_keys) == {("observation", "joint_pos"), ("state", "com"), EXCITATION_KEY}
+    with pytest.raises(KeyError, match="vestibular"):
+        make_agent(obs_spec(), N, group_index(), AgentConfig(**SMALL), actor_keys=["vestibular"])
+
+
+def test_per_sense_encoder_config():
+    cfg = AgentConfig(**SMALL, encoders={"touch": EncoderConfig(name="identity")})
+    agent = make_agent(obs_spec(), N, group_index(), cfg)
+    encoders = agent.probabilistic_actor.module[0].module.encoder.encoders
+    keys = agent.probabilistic_actor.module[0].module.encoder.keys
+    assert encoders[keys.index(("observation", "touch"))].out_features == 6
+    assert encoders[keys.index(("observation", "joint_pos"))].out_features == 8
+
+
+def test_bad_group_index_is_refused():
+    with pytest.raises(ValueError, match="every group"):
+        make_agent(obs_spec(), N, torch.tensor([0, 2] * (N // 2)), AgentConfig(**SMALL))
+    with pytest.raises(ValueError, match="shape"):
+        make_agent(obs_spec(), N, torch.arange(N - 1), AgentConfig(**SMALL))
+
+
+def test_actions_lie_in_their_ranges():
+    agent = agent_for(amplitude=0.5)
+    td = agent.actor(obs_spec().rand((256,)))
+    g, w, e = td[GROUP_ACTION_KEY], td[UNIT_ACTION_KEY], td[EXCITATION_KEY]
+    assert g.min() >= 0 and g.max() <= 1
+    assert w.min() >= -1 and w.max() <= 1
+    assert e.min() >= 0 and e.max() <= 1
+    torch.testing.assert_close(e, agent.refinement.refine(g, w))
+    assert "params" not in td.keys()  # the collector stores actions, not distribution parameters
+
+
+def test_deterministic_policy_is_deterministic():
+    agent = agent_for(amplitude=0.5)
+    obs = obs_spec().rand((5,))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a = agent.actor(obs.clone())[EXCITATION_KEY]
+        b = agent.actor(obs.clone())[EXCITATION_KEY]
+    torch.testing.assert_close(a, b)
+
+
+# ---------------------------------------------------------------- refinement
+def test_one_group_scales_all_its_units():
+    g = torch.tensor([0, 1, 0, 2, 1, 0])
+    ref = ActionRefinement(g, amplitude=0.5)
+    group = torch.tensor([[0.2, 0.4, 0.6]])
+    w = torch.tensor([[0.0, 0.5, -0.5, 1.0, 0.0, 0.2]])
+    e = ref.refine(group, w)
+    torch.testing.assert_close(e, (group[:, g] * (1 + 0.5 * w)))
+    # changing one group's action moves exactly its units, all by the same factor on w = 0
+    group2 = group.clone()
+    group2[0, 0] = 0.3
+    e2 = ref.refine(group2, torch.zeros_like(w))
+    torch.testing.assert_close(e2[0, g == 0], torch.full((3,), 0.3))
+    torch.testing.assert_close(e2[0, g != 0], group[0, g[g != 0]])
+
+
+def test_refinement_clips_to_unit_interval():
+    ref = ActionRefinement(torch.tensor([0, 0, 1]), amplitude=2.0)
+    e = ref.refine(torch.tensor([0.9, 0.6]), torch.tensor([1.0, -1.0, 1.0]))
+    torch.testing.assert_close(e, torch.tensor([1.0, 0.0, 1.0]))
+
+
+def test_amplitude_schedule_effect():
+    ref = ActionRefinement(group_index(), amplitude=0.0)
+    group, w = torch.rand(3, K) * 0.5, torch.rand(3, N) * 2 - 1
+    torch.testing.assert_close(ref.refine(group, w), group[:, group_index()])  # A = 0: group action only
+    deviations = []
+    for a in (0.0, 0.25, 0.5, 1.0):
+        ref.set_amplitude(a)
+        deviations.append((ref.refine(group, w) - group[:, group_index()]).abs().sum())
+    assert deviations[0] == 0 and deviations[1] < deviations[2] < deviations[3]
+    torch.testing.assert_close(deviations[3], 4 * deviations[1])  # linear in A below the clip
+    with pytest.raises(ValueError):
+        ref.set_amplitude(-0.1)
+
+
+def test_amplitude_is_a_buffer_shared_with_the_loss_and_copies():
+    agent = agent_for(amplitude=0.0, refinement_max=0.8)
+    assert agent.set_refinement_amplitude(0.3) == pytest.approx(0.3)
+    assert agent.loss.refinement is agent.refinement
+    assert float(agent.loss.refinement.amplitude) == pytest.approx(0.3)
+    assert agent.actor.state_dict()["module.1.amplitude"] == pytest.approx(0.3)
+    worker = copy.deepcopy(agent.actor)
+    assert float(worker.module[1].amplitude) == pytest.approx(0.3)
+    agent.set_refinement_amplitude(0.7)
+    worker.load_state_dict(agent.actor.state_dict())
+    assert float(worker.module[1].amplitude) == pytest.approx(0.7)
+    assert agent.set_refinement_amplitude(5.0) == pytest.approx(0.8)  # capped by refinement_max
+    with pytest.raises(ValueError):
+        agent.set_refinement_amplitude(-1.0)
+    flat = agent_for(refinement_max=0.0)
+    assert flat.set_refinement_amplitude(0.5) == 0.0
+
+
+# ---------------------------------------------------------------- flat SAC is the special case
+def test_flat_case_excitation_is_the_group_action():
+    agent = agent_for(k=N, amplitude=0.0)
+    td = agent.actor(obs_spec().rand((B,)))
+    torch.testing.assert_close(td[EXCITATION_KEY], td[GROUP_ACTION_KEY], rtol=0, atol=0)
+
+
+def _grads(params):
+    return [None if p.grad is None else p.grad.clone() for p in params]
+
+
+def _zero(params):
+    for p in params:
+        p.grad = None
+
+
+def test_flat_case_equals_torchrl_sac():
+    agent = agent_for(k=N, amplitude=0.0, init_alpha=0.3)
+    ref, _ = flat_sac_reference(agent)
+    data = batch_for(obs_spec())
+    shared = [p for n, p in agent.probabilistic_actor.named_parameters() if "unit_head" not in n]
+    torch.manual_seed(1)
+    ours = agent.loss(data.clone())
+    torch.manual_seed(1)
+    theirs = ref(data.clone())
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        torch.testing.assert_close(ours[key], theirs[key])
+    torch.testing.assert_close(ours["entropy_group"], theirs["entropy"])
+    torch.testing.assert_close(ours["alpha_group"], theirs["alpha"])
+    # gradients of the group-head actor loss, the critic loss and the temperature loss
+    pairs = {
+        "loss_actor": (shared, shared),  # the very same parameters
+        "loss_qvalue": (list(agent.loss.qvalue_network_params.values(True, True)),
+                        list(ref.qvalue_network_params.values(True, True))),
+        "loss_alpha": ([agent.loss.log_alpha], [ref.log_alpha]),
+    }
+    for key, (mine, reference) in pairs.items():
+        _zero(mine), _zero(reference)
+        ours[key].backward(retain_graph=True)
+        g_ours = _grads(mine)
+        _zero(mine), _zero(reference)
+        theirs[key].backward(retain_graph=True)
+        g_theirs = _grads(reference)
+        if key == "loss_alpha":
+            assert g_ours[0][1] == 0  # the unit temperature is frozen while A = 0
+            g_ours = [g_ours[0][0]]
+        for a, b in zip(g_ours, g_theirs, strict=True):
+            torch.testing.assert_close(a, b)
+
+
+def test_flat_case_actor_loss_alone_equals_torchrl_sac():
+    agent = agent_for(k=N, amplitude=0.0)
+    ref, _ = flat_sac_reference(agent)
+    data = batch_for(obs_spec())
+    torch.manual_seed(3)
+    ours, _ = agent.loss.actor_loss(data.clone())
+    torch.manual_seed(3)
+    theirs, _ = ref.actor_loss(data.clone())
+    torch.testing.assert_close(ours, theirs)
+
+
+# ---------------------------------------------------------------- gradient isolation
+def _param_sets(agent):
+    loss = agent.loss
+    net = agent.probabilistic_actor.module[0].module
+    return {
+        "actor": list(loss.actor_network_params.values(True, True)),
+        "unit_head": list(net.unit_head.parameters()),
+        "critic": list(loss.qvalue_network_params.values(True, True)),
+        "alpha": [loss.log_alpha],
+    }
+
+
+def _moved(params):
+    return any(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
+
+
+@pytest.mark.parametrize("amplitude", [0.0, 0.5])
+def test_each_loss_moves_only_its_parameters(amplitude):
+    agent = agent_for(amplitude=amplitude)
+    sets = _param_sets(agent)
+    everything = [p for ps in sets.values() for p in ps]
+    for key, own in (("loss_actor", "actor"), ("loss_qvalue", "critic"), ("loss_alpha", "alpha")):
+        _zero(everything)
+        agent.loss(batch_for(obs_spec()))[key].backward()
+        for name, params in sets.items():
+            if name == own or (own == "actor" and name == "unit_head"):
+                continue
+            assert not _moved(params), f"{key} moved {name}"
+        assert _moved(sets[own]), f"{key} did not move {own}"
+        if key == "loss_actor":
+            # the unit head is inert while A = 0 and trained once A > 0
+            assert _moved(sets["unit_head"]) == (amplitude > 0)
+        if key == "loss_alpha":
+            grad = agent.loss.log_alpha.grad
+            assert grad[0] != 0 and ((grad[1] != 0) == (amplitude > 0))
+
+
+def test_shared_trunk_moves_under_the_actor_loss_only():
+    agent = agent_for(amplitude=0.5)
+    trunk = list(agent.probabilistic_actor.module[0].module.trunk.parameters())
+    out = agent.loss(batch_for(obs_spec()))
+    out["loss_qvalue"].backward(retain_graph=True)
+    out["loss_alpha"].backward(retain_graph=True)
+    assert not _moved(trunk)
+    out["loss_actor"].backward()
+    assert _moved(trunk)
+
+
+# ---------------------------------------------------------------- entropy treatment and outputs
+def test_outputs_and_target_entropies():
+    agent = agent_for(amplitude=0.5)
+    out = agent.loss(batch_for(obs_spec()))
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha_group", "alpha_unit", "entropy_group",
+                "entropy_unit"):
+        assert out[key].shape == () and torch.isfinite(out[key]), key
+    torch.testing.assert_close(agent.loss.target_entropy, torch.tensor([-float(K), -float(N)]))
+    custom = agent_for(target_entropy_group=-1.5, target_entropy_unit=-2.5)
+    torch.testing.assert_close(custom.loss.target_entropy, torch.tensor([-1.5, -2.5]))
+    inert = agent_for(amplitude=0.0).loss(batch_for(obs_spec()))
+    assert torch.isnan(inert["entropy_unit"])  # not sampled while the unit head is inert
+
+
+def test_unit_log_prob_enters_actor_and_value_when_active():
+    agent = agent_for(amplitude=0.5, init_alpha=0.5)
+    data = batch_for(obs_spec())
+    torch.manual_seed(5)
+    with_unit = agent.loss(data.clone())
+    agent.loss.log_alpha.data[1] = -30.0  # unit temperature ~ 0: its terms vanish
+    torch.manual_seed(5)
+    without = agent.loss(data.clone())
+    assert not torch.allclose(with_unit["loss_actor"], without["loss_actor"])
+    assert not torch.allclose(with_unit["loss_qvalue"], without["loss_qvalue"])
+
+
+def test_state_dict_round_trip_keeps_temperatures_and_amplitude():
+    agent = agent_for(amplitude=0.4)
+    agent.loss.log_alpha.data.copy_(torch.tensor([0.1, -0.2]))
+    other = agent_for(amplitude=0.0)
+    other.loss.load_state_dict(agent.loss.state_dict())
+    torch.testing.assert_close(other.loss.log_alpha.data, torch.tensor([0.1, -0.2]))
+    assert float(other.refinement.amplitude) == pytest.approx(0.4)
+
+
+# ---------------------------------------------------------------- the update step
+def test_update_moves_the_collector_policy_and_the_targets():
+    agent = agent_for(amplitude=0.5)
+    opts = agent.optimizers(lr=1e-2)
+    assert set(opts) == {"actor", "critic", "alpha"}
+    ids = [{id(p) for g in o.param_groups for p in g["params"]} for o in opts.values()]
+    assert not (ids[0] & ids[1]) and not (ids[0] & ids[2]) and not (ids[1] & ids[2])
+    obs = obs_spec().rand((4,))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        before = agent.actor(obs.clone())[EXCITATION_KEY]
+    target_before = agent.loss.target_qvalue_network_params.clone()
+    losses = agent.update(batch_for(obs_spec()), opts)
+    assert torch.isfinite(losses["loss_actor"])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        after = agent.actor(obs.clone())[EXCITATION_KEY]
+    assert not torch.allclose(before, after)
+    assert (agent.loss.target_qvalue_network_params != target_before).any()
+
+
+def test_priority_is_written():
+    agent = agent_for(amplitude=0.5)
+    data = batch_for(obs_spec())
+    agent.loss(data)
+    assert data["td_error"].shape == (B,)
