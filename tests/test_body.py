@@ -30,6 +30,7 @@ TINY_ARM = """
         <geom name="fore_geom" type="capsule" fromto="0 0 0 0 0 -0.25" size="0.03"/>
         <site name="insertion" pos="0.04 0 -0.05"/>
         {camera}
+        {vestibular_site}
       </body>
     </body>
   </worldbody>
@@ -39,12 +40,23 @@ TINY_ARM = """
   <actuator>
     {muscle}
   </actuator>
+  {sensors}
 </mujoco>
 """
 
 
-def tiny_arm_xml(free: bool = False, camera: bool = False, muscle: bool = True) -> str:
+VESTIBULAR_SENSORS = """<sensor>
+    <gyro name="vestibular_gyro" site="vestibular"/>
+    <accelerometer name="vestibular_accel" site="vestibular"/>
+    <framezaxis name="vestibular_orient" objtype="body" objname="world" reftype="site" refname="vestibular"/>
+    <framepos name="upper_height" objtype="xbody" objname="upper" reftype="body" refname="world"/>
+  </sensor>"""
+
+
+def tiny_arm_xml(free: bool = False, camera: bool = False, muscle: bool = True, vestibular: bool = False) -> str:
     return TINY_ARM.format(
+        vestibular_site='<site name="vestibular" pos="0 0 -0.1" quat="0.9 0.3 0.2 0.1"/>' if vestibular else "",
+        sensors=VESTIBULAR_SENSORS if vestibular else "",
         root_joint="",
         free='<freejoint name="root"/>' if free else "",
         camera='<camera name="eye_left" pos="0 -0.3 0" xyaxes="1 0 0 0 0 1" fovy="80"/>' if camera else "",
@@ -168,8 +180,20 @@ def _aligned(original, model, objtype, count: str, skip=("world",)):
 def _compile_converted(converted):
     root = converted.to_mjcf()
     if converted.is_free:  # the arena adds the free joint; put it back where it was
-        root.find("body", converted.root_body).insert("freejoint", 0, name=converted.free_joint)
+        body = root.find("body", converted.root_body)
+        body.insert("freejoint", 0, name=converted.free_joint)
+        body.pos, body.quat = converted.root_pos, converted.root_quat
     return mjcf.Physics.from_mjcf_model(root).model._model
+
+
+def _compile_in_arena(name):
+    from sms.envs.arenas import FloorArena
+    from sms.envs.walker import MuscleWalker
+
+    walker = MuscleWalker(body=name, name="w")
+    arena = FloorArena()
+    arena.attach_walker(walker)
+    return mjcf.Physics.from_mjcf_model(arena.mjcf_model)
 
 
 @pytest.mark.parametrize("name", ["myolegs", "myofullbody"])
@@ -202,6 +226,16 @@ def test_conversion_keeps_the_physics(name):
     i0, i1 = _aligned(original, model, obj.mjOBJ_TENDON, "ntendon")
     np.testing.assert_allclose(d1.ten_length[i1], d0.ten_length[i0], atol=1e-6)
 
+    # Attached to the floor arena as composer does it (free joint on the attachment frame):
+    # the same constants, including those that depend on where the free joint sits.
+    arena = _compile_in_arena(name).model._model
+    names = [original.body(i).name for i in range(1, original.nbody)]
+    np.testing.assert_allclose([arena.body(f"w/{n}").mass[0] for n in names], original.body_mass[1:], rtol=1e-9)
+    np.testing.assert_allclose(arena.actuator_acc0, original.actuator_acc0, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(arena.actuator_gainprm, original.actuator_gainprm, rtol=1e-6)
+    np.testing.assert_allclose(arena.dof_invweight0, original.dof_invweight0, rtol=1e-4, atol=1e-8)
+    assert arena.opt.cone == original.opt.cone and arena.opt.noslip_iterations == original.opt.noslip_iterations
+
 
 def test_conversion_output_is_an_entity():
     spec = build_spec("myolegs")
@@ -211,7 +245,9 @@ def test_conversion_output_is_an_entity():
     assert root.find("visual") is None and root.find("statistic") is None
     worldbody = root.find("worldbody")
     assert [el.tag for el in worldbody] == ["body"]  # floor, room, lights, cameras are the arena's
-    assert not [j for j in worldbody.find("body") if j.tag == "freejoint"]
+    root_body = worldbody.find("body")
+    assert not [j for j in root_body if j.tag == "freejoint"]
+    assert root_body.get("pos") is None and converted.root_pos == (0.0, 0.0, 1.0)  # moved to the origin
     classes = [d.get("class") for d in root.iter("default") if d.get("class")]
     assert len(classes) == len(set(classes)) and "main" not in classes
     for mesh in root.iter("mesh"):

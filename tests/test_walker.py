@@ -196,3 +196,38 @@ def test_fixed_body_with_an_eye_renders_vision(tmp_path):
     assert abs(float(image.astype(float).mean()) - float(clean.astype(float).mean())) < 10
     physics = mjcf.Physics.from_mjcf_model(arena.mjcf_model)
     assert walker.sense_shapes(physics)["vision_left"] == (224, 224, 3)
+
+
+def test_vestibular_reads_what_mujoco_reads(tmp_path):
+    import mujoco
+
+    path = tmp_path / "vestibular_arm.xml"
+    path.write_text(tiny_arm_xml(free=True, vestibular=True))
+    walker = MuscleWalker(body=str(path))
+    assert [s.name for s in walker.vestibular_sensors] == ["vestibular_gyro", "vestibular_accel", "vestibular_orient"]
+    arena = FloorArena()
+    arena.attach_walker(walker)
+    physics = mjcf.Physics.from_mjcf_model(arena.mjcf_model)
+    assert walker.sense_shapes(physics)["vestibular"] == (9,)
+
+    reference = mujoco.MjModel.from_xml_path(str(path))
+    data = mujoco.MjData(reference)
+    data.qpos[:7] = [0.1, -0.2, 0.9, 0.8, 0.3, -0.4, 0.2]
+    data.qpos[:7][3:] /= np.linalg.norm(data.qpos[3:7])
+    data.qpos[7] = 0.7
+    data.qvel[:] = [0.1, 0.2, -0.3, 1.0, -0.5, 0.25, 2.0]
+    mujoco.mj_forward(reference, data)
+    # the root body sits at the entity's origin: the arena's free joint has the source's coordinates
+    physics.bind(mjcf.get_frame_freejoint(walker.mjcf_model)).qpos = data.qpos[:7]
+    physics.bind(mjcf.get_frame_freejoint(walker.mjcf_model)).qvel = data.qvel[:6]
+    physics.bind(walker.joints).qpos = data.qpos[7:]
+    physics.bind(walker.joints).qvel = data.qvel[6:]
+    physics.forward()
+    observed = walker.observables.get_observable("vestibular").observation_callable(physics)()
+    expected = np.concatenate([data.sensor(n).data for n in ("vestibular_gyro", "vestibular_accel", "vestibular_orient")])
+    # (MjSpec writes 6 significant digits: the compiler-computed muscle length range moves a little)
+    np.testing.assert_allclose(observed, expected, rtol=1e-4, atol=1e-6)
+    assert not np.allclose(expected[6:], [0, 0, 1])  # the head is tilted: the vertical is not the site's z
+    # a sensor relative to the world keeps working without its reference
+    np.testing.assert_allclose(physics.bind(walker.mjcf_model.find("sensor", "upper_height")).sensordata,
+                               data.sensor("upper_height").data, atol=1e-6)

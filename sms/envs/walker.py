@@ -22,6 +22,7 @@ from dm_control import composer
 from dm_control.composer.observation import observable as observable_lib
 
 from sms.envs.body import BodyModel, load_body
+from sms.envs.body.convert import quat_mul
 from sms.envs.senses import GROUPS, SENSES, SenseOptions, sense_options
 
 __all__ = ["MuscleWalker", "MuscleWalkerObservables", "WalkerFactory"]
@@ -41,6 +42,61 @@ class WalkerFactory:
 
     def __call__(self) -> "MuscleWalker":
         return MuscleWalker(body=self.body, name=self.name, senses=dict(self.senses), substeps=self.substeps)
+
+
+_REF_FRAMES = {  # MuJoCo sensor reference type -> (position, orientation) fields of its frame
+    "site": ("xpos", "xmat"),
+    "xbody": ("xpos", "xmat"),
+    "body": ("xipos", "ximat"),
+    "geom": ("xpos", "xmat"),
+    "camera": ("xpos", "xmat"),
+}
+
+
+@dataclass(frozen=True)
+class WorldFrameSensor:
+    """A frame sensor of the world body seen from a frame of the walker, computed by the walker.
+
+    PyMJCF cannot name the world body from inside an entity, so the conversion takes
+    such sensors out of the model (see :mod:`sms.envs.body.convert`); this reads what
+    MuJoCo would: ``framepos`` / ``framequat`` / ``frame{x,y,z}axis`` of the world in
+    the reference frame (e.g. the gravitational vertical in the head).
+    """
+
+    name: str
+    type: str
+    reftype: str | None
+    ref: Any  # the mjcf element of the reference frame, or None (world)
+
+    @classmethod
+    def from_meta(cls, meta: Mapping[str, Any], mjcf_root) -> "WorldFrameSensor":
+        ref = None
+        if meta.get("reftype"):
+            if meta["reftype"] not in _REF_FRAMES:
+                raise ValueError(f"sensor {meta['name']!r}: unsupported reference type {meta['reftype']!r}")
+            namespace = "body" if meta["reftype"] in ("body", "xbody") else meta["reftype"]
+            ref = mjcf_root.find(namespace, meta["refname"])
+            if ref is None:
+                raise ValueError(f"sensor {meta['name']!r}: no {namespace} {meta['refname']!r} in the model")
+        return cls(meta["name"], meta["type"], meta.get("reftype"), ref)
+
+    def read(self, physics) -> np.ndarray:
+        if self.ref is None:
+            pos, mat = np.zeros(3), np.eye(3)
+        else:
+            pos_field, mat_field = _REF_FRAMES[self.reftype]
+            bound = physics.bind(self.ref)
+            pos, mat = np.asarray(getattr(bound, pos_field)), np.asarray(getattr(bound, mat_field)).reshape(3, 3)
+        if self.type == "framepos":
+            return mat.T @ (np.zeros(3) - pos)
+        if self.type == "framequat":
+            import mujoco
+
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, mat.T.reshape(-1).copy())
+            return quat
+        axis = {"framexaxis": 0, "frameyaxis": 1, "framezaxis": 2}[self.type]
+        return mat.T[:, axis].copy()  # the world axis in the reference frame
 
 
 class MuscleWalker(composer.Robot):
@@ -72,7 +128,10 @@ class MuscleWalker(composer.Robot):
         }
         sensors = self._mjcf_root.sensor.all_children()
         self._touch_sensors = tuple(s for s in sensors if s.tag == "touch")
-        self._vestibular_sensors = tuple(s for s in sensors if (s.name or "").startswith(VESTIBULAR_PREFIX))
+        world = [WorldFrameSensor.from_meta(m, self._mjcf_root) for m in self._body.converted.world_sensors]
+        order = {n: i for i, n in enumerate(self._body.converted.sensor_order)}
+        vestibular = [s for s in (*sensors, *world) if (s.name or "").startswith(VESTIBULAR_PREFIX)]
+        self._vestibular_sensors = tuple(sorted(vestibular, key=lambda s: order.get(s.name, len(order))))
         self._muscle_names = self._body.muscle_names
         self._muscle_regions = self._body.muscle_regions
 
@@ -131,7 +190,13 @@ class MuscleWalker(composer.Robot):
 
     @property
     def vestibular_sensors(self) -> tuple:
+        """The ``vestibular_*`` sensors in model order: ``<sensor>`` elements or :class:`WorldFrameSensor`."""
         return self._vestibular_sensors
+
+    def read_sensors(self, physics, sensors) -> np.ndarray:
+        """Concatenated readings of ``sensors`` (elements or :class:`WorldFrameSensor`)."""
+        parts = [s.read(physics) if isinstance(s, WorldFrameSensor) else physics.bind(s).sensordata for s in sensors]
+        return np.concatenate([np.ravel(p) for p in parts]) if parts else np.zeros(0)
 
     @property
     def substeps(self) -> int | None:
@@ -151,7 +216,10 @@ class MuscleWalker(composer.Robot):
         """Put the body in its reference pose, standing on the floor when it floats.
 
         The reference pose is the model's ``qpos0`` with zero velocities; a free
-        body is lifted so that its lowest collision geometry touches ``z = 0``.
+        body's root goes to ``position`` (x, y), turned by ``yaw`` about z, and is
+        lifted so that its lowest collision geometry touches ``z = 0``.  (A free
+        body's root sits at the world origin until this is called: every task
+        places its walker.)
         ``noise`` adds uniform noise (rad or m) to the joint positions, clipped
         to the joint ranges.
         """
@@ -170,6 +238,9 @@ class MuscleWalker(composer.Robot):
         if self.is_free:
             half = 0.5 * float(yaw)
             quat = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+            root_quat = self._body.converted.root_quat
+            if root_quat is not None:  # keep the source model's orientation of the root
+                quat = quat_mul(quat, np.asarray(root_quat))
             self.set_pose(physics, position=[position[0], position[1], 0.0], quaternion=quat)
             self.set_velocity(physics, velocity=np.zeros(3), angular_velocity=np.zeros(3))
             physics.forward()

@@ -12,9 +12,14 @@ the compiled physics and turns the model into a composer entity:
 * references to the root default class ``main`` point to an empty alias class
   (PyMJCF cannot name its root class, and simply dropping the reference would
   let the enclosing ``childclass`` take over);
-* the body's own scene (floor, room, world cameras and lights), the skybox, ``<visual>``, ``<statistic>`` and keyframes
-  go (the arena owns them), and the root free joint is removed (the arena's
-  ``add_free_entity`` adds one);
+* the body's own scene (floor, room, world cameras and lights), the skybox,
+  ``<visual>``, ``<statistic>`` and keyframes go (the arena owns them);
+* the root free joint is removed (the arena's ``add_free_entity`` adds one on
+  the attachment frame) and the root body moves to the entity's origin, so that
+  the new free joint has the source's coordinates; its pose is kept in the
+  metadata;
+* sensors of the world frame (PyMJCF cannot name the world body from inside an
+  entity) are taken out and described, for the walker to compute them;
 * asset files are made absolute, so the converted XML loads from anywhere.
 
 :func:`convert_spec` caches the result on disk, keyed by a content hash of the
@@ -37,7 +42,7 @@ from typing import Mapping
 
 import numpy as np
 
-CONVERTER_VERSION = 2
+CONVERTER_VERSION = 4
 """Bump when the conversion changes, so old cache entries are not reused."""
 
 ROOT_CLASS_ALIAS = "sms_main"
@@ -69,6 +74,13 @@ class ConvertedBody:
     """Muscle -> names of the bodies its transmission (tendon path, joint, site) attaches to."""
     body_parent: Mapping[str, str] = field(default_factory=dict)
     """Body -> parent body, for the body tree."""
+    sensor_order: tuple[str, ...] = ()
+    """Names of all the source model's sensors, in model order (world sensors included)."""
+    world_sensors: tuple[Mapping[str, str | None], ...] = ()
+    """Sensors of the world frame taken out by the conversion: name, type, reftype, refname."""
+    root_pos: tuple[float, ...] | None = None
+    root_quat: tuple[float, ...] | None = None
+    """Pose of a free body's root in the source model (the converted root sits at the origin)."""
 
     @property
     def is_free(self) -> bool:
@@ -171,6 +183,10 @@ def convert_spec(spec, *, cache: Path | None = None) -> ConvertedBody:
         muscle_index=tuple(meta["muscle_index"]),
         muscle_bodies={k: tuple(v) for k, v in meta["muscle_bodies"].items()},
         body_parent=dict(meta["body_parent"]),
+        sensor_order=tuple(meta["sensor_order"]),
+        world_sensors=tuple(meta["world_sensors"]),
+        root_pos=tuple(meta["root_pos"]) if meta["root_pos"] else None,
+        root_quat=tuple(meta["root_quat"]) if meta["root_quat"] else None,
     )
     _MEMO[memo_key] = converted
     return converted
@@ -285,10 +301,19 @@ def convert_xml(
     if worldbody is None:
         raise ConversionError("the model has no <worldbody>")
     _strip_world_fixtures(root, worldbody)
-    free_joint, root_body = _remove_root_free_joint(worldbody)
+    free_joint, root_body, root_pos, root_quat = _remove_root_free_joint(worldbody)
+    sensor_order, world_sensors = _extract_world_sensors(root)
     _prune_unused_assets(root)
     ET.indent(root, space=" ")
-    meta = {"version": CONVERTER_VERSION, "free_joint": free_joint, "root_body": root_body}
+    meta = {
+        "version": CONVERTER_VERSION,
+        "free_joint": free_joint,
+        "root_body": root_body,
+        "root_pos": root_pos,
+        "root_quat": root_quat,
+        "sensor_order": sensor_order,
+        "world_sensors": world_sensors,
+    }
     return ET.tostring(root, encoding="unicode") + "\n", meta
 
 
@@ -376,7 +401,7 @@ def _fmt(values) -> str:
     return " ".join(f"{v:.12g}" for v in values)
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
     return np.array([
@@ -440,7 +465,7 @@ def _move_into_parent(el: ET.Element, pos, quat, rot, rotated: bool) -> None:
     elif el.tag == "light":
         el.set("dir", _fmt(rot @ _floats(el.get("dir"), (0.0, 0.0, -1.0))))
     elif el.get("fromto") is None:
-        el.set("quat", _fmt(_quat_mul(quat, _floats(el.get("quat"), (1.0, 0.0, 0.0, 0.0)))))
+        el.set("quat", _fmt(quat_mul(quat, _floats(el.get("quat"), (1.0, 0.0, 0.0, 0.0)))))
 
 
 # ---- world fixtures, free joint, assets
@@ -463,7 +488,14 @@ def _strip_world_fixtures(root: ET.Element, worldbody: ET.Element) -> None:
             worldbody.remove(el)
 
 
-def _remove_root_free_joint(worldbody: ET.Element) -> tuple[str | None, str | None]:
+def _remove_root_free_joint(worldbody: ET.Element) -> tuple[str | None, str | None, list | None, list | None]:
+    """Remove the root free joint and move the root body to the entity's origin.
+
+    The arena's free joint sits on the attachment frame at the entity's origin, so the
+    root body goes there too: the free joint then has the same coordinates as the source
+    model's (and with them the same ``acc0`` and ``dof_invweight0``).  Returns the joint
+    name, the root body name and the root body's former pos and quat.
+    """
     bodies = worldbody.findall("body")
     free = []
     for body in bodies:
@@ -474,14 +506,58 @@ def _remove_root_free_joint(worldbody: ET.Element) -> tuple[str | None, str | No
         names = [b.get("name") for b, _ in free]
         raise ConversionError(f"several top-level free bodies {names}; an entity has one root")
     if not free:
-        return None, bodies[0].get("name") if len(bodies) == 1 else None
+        return None, (bodies[0].get("name") if len(bodies) == 1 else None), None, None
     body, joint = free[0]
     if len(bodies) > 1:
         raise ConversionError(
             f"free body {body.get('name')!r} shares the world with other top-level bodies"
         )
+    for attr in _ALT_ORIENTATIONS:
+        if body.get(attr) is not None:
+            raise ConversionError(f"root body {body.get('name')!r} uses {attr}; only pos/quat are supported")
     body.remove(joint)
-    return joint.get("name", ""), body.get("name")
+    pos = _floats(body.attrib.pop("pos", None), (0.0, 0.0, 0.0))
+    quat = _floats(body.attrib.pop("quat", None), (1.0, 0.0, 0.0, 0.0))
+    return joint.get("name", ""), body.get("name"), pos.tolist(), (quat / np.linalg.norm(quat)).tolist()
+
+
+_WORLD_FRAME_SENSORS = ("framepos", "framequat", "framexaxis", "frameyaxis", "framezaxis")
+_BODY_TYPES = ("body", "xbody")
+
+
+def _extract_world_sensors(root: ET.Element) -> tuple[list[str], list[dict]]:
+    """Take out sensors of the world frame; PyMJCF cannot name the world body from an entity.
+
+    A sensor measured *relative to* the world is the same without its reference.  A
+    sensor *of* the world frame seen from a body frame (e.g. the gravitational vertical
+    in the head) is removed and described in the metadata, for the walker to compute.
+    Returns the names of all sensors in model order and those descriptions.
+    """
+    order: list[str] = []
+    extracted: list[dict] = []
+    for sensors in root.findall("sensor"):
+        for el in list(sensors):
+            order.append(el.get("name", ""))
+            if el.get("reftype") in _BODY_TYPES and el.get("refname") == "world":
+                del el.attrib["reftype"], el.attrib["refname"]
+            if not (el.get("objtype") in _BODY_TYPES and el.get("objname") == "world"):
+                continue
+            if el.tag not in _WORLD_FRAME_SENSORS or not el.get("name"):
+                raise ConversionError(
+                    f"sensor <{el.tag} name={el.get('name', '')!r}> of the world body is not supported; "
+                    f"supported: named {', '.join(_WORLD_FRAME_SENSORS)}"
+                )
+            extracted.append({"name": el.get("name"), "type": el.tag,
+                              "reftype": el.get("reftype"), "refname": el.get("refname")})
+            sensors.remove(el)
+    for el in root.iter():
+        for attr in ("body", "body1", "body2", "objname", "refname"):
+            if el.get(attr) == "world" and el.tag != "default":
+                raise ConversionError(
+                    f"<{el.tag} name={el.get('name', '')!r}> refers to the world body, "
+                    "which an entity cannot name in PyMJCF"
+                )
+    return order, extracted
 
 
 def _prune_unused_assets(root: ET.Element) -> None:

@@ -147,9 +147,20 @@ for _side in ("left", "right"):
         f"vision_{_side}",
         Sense("vision", _eye_camera(_side), f"RGB image from the camera in the {_side} eye", image_noise),
     )
+def _vestibular(walker):
+    from dm_control.composer.observation import observable
+
+    sensors = list(walker.vestibular_sensors)
+    if not sensors:
+        return None
+    if all(hasattr(s, "tag") for s in sensors):  # all MuJoCo sensors: read sensordata directly
+        return observable.MJCFFeature("sensordata", sensors)
+    return observable.Generic(lambda physics: walker.read_sensors(physics, sensors))
+
+
 SENSES.register(
     "vestibular",
-    Sense("vestibular", _features("sensordata", lambda w: w.vestibular_sensors),
+    Sense("vestibular", _vestibular,
           "head angular velocity, linear acceleration and orientation (vestibular_* sensors)", gaussian_noise),
 )
 for _name, _attr, _what in (
