@@ -121,13 +121,28 @@ def test_target_k_on_the_full_body(fullbody):
         make_grouping("anatomical", fullbody, k=len(fullbody))
 
 
-def test_regions_replace_the_compartments(arm):
-    regions = ["shoulder" if i < 15 else "rest" for i in range(len(arm))]
-    g = make_grouping("anatomical", arm, regions, k=2)
-    assert g.k == 2
-    assert set(g.group_index[:15].tolist()) == {0} and set(g.group_index[15:].tolist()) == {1}
+def test_regions_refine_the_compartments(arm):
+    coarse = ["arm"] * len(arm)  # a coarse region never lets unlike muscles merge
+    with pytest.raises(ValueError, match="between 10 "):
+        make_grouping("anatomical", arm, coarse, k=2)
+    split = ["a" if i < 3 else "b" for i in range(len(arm))]  # the deltoid apart from the other shoulder muscles
+    with pytest.raises(ValueError, match="between 11 "):
+        make_grouping("anatomical", arm, split, k=10)
+    g = make_grouping("anatomical", arm, split, k=11)
+    assert g.k == 11 and g.members(0) == ["DELT1", "DELT2", "DELT3"]
+    for grp in range(g.k):
+        assert len({split[arm.index(u)] for u in g.members(grp)}) == 1
     with pytest.raises(ValueError, match="regions"):
-        make_grouping("anatomical", arm, regions[:-1])
+        make_grouping("anatomical", arm, split[:-1])
+
+
+def test_regions_let_unknown_muscles_merge_within_region_and_side():
+    names = ["masseter_r", "temporalis_r", "masseter_l", "temporalis_l", "digastric_r", "mylohyoid_r"]
+    regions = ["jaw"] * 4 + ["hyoid"] * 2
+    with pytest.raises(ValueError, match="out of reach"):
+        make_grouping("anatomical", names, None, k=3)  # unknown muscles alone are never merged
+    g = make_grouping("anatomical", names, regions, k=3)
+    assert g.names == ["masseter_r+temporalis_r", "masseter_l+temporalis_l", "digastric_r+mylohyoid_r"]
 
 
 def test_prefixed_names_parse_like_plain_ones(arm):
@@ -165,3 +180,14 @@ def test_file_errors_name_unknown_and_missing_units(arm, tmp_path):
         load_grouping_file(path, arm)
     with pytest.raises(ValueError, match="path"):
         make_grouping("file", arm)
+
+
+def test_added_neck_and_eye_muscles():
+    names = ["sternocleidomastoid_r", "cleidomastoid_r", "sternocleidomastoid_l", "cleidomastoid_l",
+             "eye_lateral_rectus_r", "eye_medial_rectus_r", "eye_superior_oblique_r", "eye_lateral_rectus_l"]
+    g = make_grouping("anatomical", names)
+    assert g.names[:2] == ["sternocleidomastoid_r", "sternocleidomastoid_l"]  # the two heads of one muscle
+    assert g.k == 6
+    merged = make_grouping("anatomical", names, k=4)  # one eye's muscles merge, never across eyes
+    assert merged.names[-2:] == ["eye_lateral_rectus_r+eye_medial_rectus_r+eye_superior_oblique_r",
+                                 "eye_lateral_rectus_l"]

@@ -10,9 +10,11 @@ refinement).  Strategies:
 * ``none``: every unit its own group (K = N: flat SAC).
 * ``anatomical``: the split units of one anatomical muscle form a group (the
   deltoid heads ``DELT1..3``, the multifidus fascicles of one level, the heads of
-  biceps femoris ...), never mixing sides.  With ``k=<int>``, groups of one
-  functional compartment and side are merged (smallest neighbouring pair
-  first) until K groups remain.
+  biceps femoris or of sternocleidomastoid ...), never mixing sides.  Rules
+  cover myo-sim's MyoBack, MyoArm and MyoLegs names and the neck and eye
+  muscles that ``sms.envs.body`` adds; other names are their own group.  With ``k=<int>``, groups of one
+  functional compartment and side (and region, if given) are merged
+  (smallest neighbouring pair first) until K groups remain.
 * ``file``: read from a YAML/JSON mapping unit name -> group name (``path=``).
 
 Sides follow myo-sim names: suffix ``_r`` / ``_l``.  MyoArm's right-arm names
@@ -138,6 +140,11 @@ _RULES: list[tuple[str, str | None, str]] = [
     (r"EDC\d", "extensor_digitorum", "finger_extensor"),
     (r"EDM|EIP|EPL|EPB|APL", None, "finger_extensor"),
     (r"OP|RI\d|LU_RB\d|UI_UB\d", None, "hand_intrinsic"),
+    # neck and eyes (added by sms.envs.body for SMS-Human)
+    (r"sternocleidomastoid|cleidomastoid", "sternocleidomastoid", "neck_flexor"),  # sternal, clavicular heads
+    (r"scalenus_(anterior|medius|posterior)|longus_colli", None, "neck_flexor"),
+    (r"splenius_capitis|semispinalis_capitis|upper_trapezius|levator_scapulae", None, "neck_extensor"),
+    (r"eye_\w+_(rectus|oblique)", None, "extraocular"),
     # hip and leg (MyoLegs)
     (r"glmax\d", "gluteus_maximus", "gluteal"),
     (r"glmed\d", "gluteus_medius", "gluteal"),
@@ -186,8 +193,11 @@ def _group_name(muscle: str, side: str) -> str:
 def anatomical_grouping(muscle_names: list[str], regions: list[str] | None = None, k: int | None = None) -> Grouping:
     """Units of one anatomical muscle and side form a group; ``k`` merges within compartment and side.
 
-    ``regions`` (one label per unit), when given, replaces the built-in
-    functional compartments for the merging.
+    ``regions`` (one body-region label per unit, e.g. the walker's
+    ``muscle_regions``), when given, refine the merging: groups merge only
+    within one region *and* one functional compartment; muscles no rule knows
+    merge within their region and side.
+    Without regions, unknown muscles are never merged.
     """
     if regions is not None and len(regions) != len(muscle_names):
         raise ValueError(f"{len(regions)} regions for {len(muscle_names)} units")
@@ -197,7 +207,10 @@ def anatomical_grouping(muscle_names: list[str], regions: list[str] | None = Non
     grouping = Grouping.from_labels(muscle_names, labels)
     if k is None:
         return grouping
-    compartments = [c for _, _, c in parsed] if regions is None else list(regions)
+    compartments = [c for _, _, c in parsed]
+    if regions is not None:
+        compartments = [r if c.startswith(UNKNOWN_COMPARTMENT + ":") else f"{r}/{c}"
+                        for r, c in zip(regions, compartments)]
     buckets = {}
     for i, g in enumerate(grouping.group_index.tolist()):
         # a group's bucket is that of its first unit; groups never straddle sides
