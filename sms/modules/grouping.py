@@ -12,9 +12,10 @@ refinement).  Strategies:
   deltoid heads ``DELT1..3``, the multifidus fascicles of one level, the heads of
   biceps femoris or of sternocleidomastoid ...), never mixing sides.  Rules
   cover myo-sim's MyoBack, MyoArm and MyoLegs names and the neck and eye
-  muscles that ``sms.envs.body`` adds; other names are their own group.  With ``k=<int>``, groups of one
-  functional compartment and side (and region, if given) are merged
-  (smallest neighbouring pair first) until K groups remain.
+  muscles that ``sms.envs.body`` adds; other names are their own group.
+  With ``k=<int>``, groups of one functional compartment and side (and
+  region, if given) are merged (smallest neighbouring pair first) until K
+  groups remain.
 * ``file``: read from a YAML/JSON mapping unit name -> group name (``path=``).
 
 Sides follow myo-sim names: suffix ``_r`` / ``_l``.  MyoArm's right-arm names
