@@ -68,8 +68,9 @@ class ReplayBufferConfig:
 @dataclasses.dataclass
 class ActorConfig:
     name: str = "hierarchical"  # hierarchical (group + unit heads) or flat
-    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP of each head after the trunk
+    hidden_sizes: list[int] = field(default_factory=list)  # hidden layers of each head after the trunk ([]: linear)
     trunk_size: int = 256  # width of the shared trunk over the sense encodings
+    trunk_layers: int = 2  # depth of the shared trunk
     activation: str = "relu"  # relu, elu, tanh, silu
     init_alpha: float = 0.1  # initial entropy temperature of each head
     target_entropy_group: Optional[float] = None  # None: -K (one nat per group action dimension)

@@ -80,6 +80,8 @@ def make_agent(cfg: TrainConfig, env, grouping):
         actor_hidden=list(a.hidden_sizes),
         critic_hidden=list(c.hidden_sizes),
         trunk_size=a.trunk_size,
+        trunk_layers=a.trunk_layers,
+        encoder=e.name,
         activation=a.activation,
         encoder_hidden=list(e.hidden_sizes),
         encoder_out=e.out_features,
@@ -108,7 +110,34 @@ def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelab
     )
 
 
-def make_collector(cfg: TrainConfig, env, policy, total_frames: int, init_random_frames: int):
+class WarmupPolicy(torch.nn.Module):
+    """The collector's policy: uniformly random group and unit actions for the first frames, then the actor.
+
+    The random actions go through the same refinement as the actor's, so every
+    transition in the replay buffer has the same keys (``("action", "group")``,
+    ``("action", "unit")``, ``("action", "excitation")``) whether it was random or not.
+    """
+
+    def __init__(self, agent, random_frames: int):
+        super().__init__()
+        self.agent = agent
+        self.random_frames = int(random_frames)
+        self.n_groups = int(agent.refinement.group_index.max()) + 1
+        self.n_units = int(agent.refinement.group_index.numel())
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if self.random_frames <= 0:
+            return self.agent.actor(td)
+        from sms.modules import GROUP_ACTION_KEY, UNIT_ACTION_KEY
+
+        shape = td.batch_size
+        self.random_frames -= max(1, shape.numel())
+        td.set(GROUP_ACTION_KEY, torch.rand(*shape, self.n_groups))
+        td.set(UNIT_ACTION_KEY, torch.rand(*shape, self.n_units) * 2 - 1)
+        return self.agent.refinement(td)
+
+
+def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: int):
     from torchrl.collectors import Collector
 
     return Collector(
@@ -116,8 +145,8 @@ def make_collector(cfg: TrainConfig, env, policy, total_frames: int, init_random
         policy,
         frames_per_batch=cfg.collector.frames_per_batch,
         total_frames=total_frames,
-        init_random_frames=init_random_frames,
         max_frames_per_traj=cfg.collector.max_frames_per_traj,
+        auto_register_policy_transforms=False,
     )
 
 
@@ -143,6 +172,26 @@ def _set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["python"])
+
+
+def save_buffer(buffer, path: Path) -> None:
+    """Write the filled rows of ``buffer`` (memmap) and its write cursor; not the empty capacity."""
+    n = len(buffer)
+    buffer.storage.get(slice(0, n)).memmap(path / "rows", copy_existing=True)
+    (path / "meta.json").write_text(json.dumps({"len": n, "cursor": int(buffer.writer._cursor)}))
+
+
+def load_buffer(buffer, path: Path) -> None:
+    """Refill ``buffer`` from :func:`save_buffer`'s output, rows in place and the cursor restored."""
+    from tensordict import TensorDict
+
+    meta = json.loads((path / "meta.json").read_text())
+    rows = TensorDict.load_memmap(path / "rows")
+    buffer.empty()
+    buffer.extend(rows)
+    buffer.writer._cursor = meta["cursor"]
+    if len(buffer) != meta["len"]:
+        raise RuntimeError(f"{path}: restored {len(buffer)} transitions, expected {meta['len']}")
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
@@ -234,7 +283,7 @@ class Trainer:
         }
         torch.save(state, tmp / "state.pt")
         if self.cfg.checkpoint.save_buffer and len(self.buffer):
-            self.buffer.dumps(tmp / "buffer")
+            save_buffer(self.buffer, tmp / "buffer")
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
@@ -257,7 +306,7 @@ class Trainer:
         self.fault_counts.update(state["fault_counts"])
         self.history = list(state["history"])
         if (path / "buffer").exists():
-            self.buffer.loads(path / "buffer")
+            load_buffer(self.buffer, path / "buffer")
         _set_rng_state(state["rng"])
 
     # --------------------------------------------------------------- loop
@@ -301,7 +350,7 @@ class Trainer:
         init_random = max(0, cfg.collector.init_random_frames - self.frames)
         factory = make_env_factory(cfg, stage, seed=cfg.seed + 1000 * number + self.frames)
         env = make_train_env(cfg, factory)
-        collector = make_collector(cfg, env, self.agent.actor, total_frames=budget, init_random_frames=init_random)
+        collector = make_collector(cfg, env, WarmupPolicy(self.agent, init_random), total_frames=budget)
         stats = EpisodeStats(window=max(stage.advance.window, 100))
         episodes = 0
         last_log = last_ckpt = self.frames

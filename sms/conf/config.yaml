@@ -36,7 +36,7 @@ optim:
   max_grad_norm: null        # gradient clipping norm (null: none)
 
 replay_buffer:
-  size: 1000000              # capacity in transitions, memmap on disk, shared by all stages
+  size: 1000000              # capacity in transitions (sparse memmap on disk), shared by all stages
   prefetch: 0                # batches sampled ahead in a background thread
 
 checkpoint:

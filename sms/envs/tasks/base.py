@@ -60,6 +60,8 @@ class SMSTask(composer.Task):
         self.constraints: dict[str, float] = dict(self.default_constraints())
         self.apply_stage(reward_weights or {}, constraints or {})
         self.set_timesteps(control_timestep=control_timestep, physics_timestep=physics_timestep)
+        # Sense delays and update intervals are in control steps: the walker needs the substep count.
+        walker.set_control_substeps(self.physics_steps_per_control_step)
         self.last_terms: dict[str, float] = dict.fromkeys(self.reward_terms, 0.0)
         self.fault: str | None = None
         self.fault_counts: collections.Counter[str] = collections.Counter()

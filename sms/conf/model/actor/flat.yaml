@@ -1,7 +1,8 @@
 # Flat SAC: one tanh-normal action per muscle-tendon unit (K = N, A = 0).
 name: flat
-hidden_sizes: [256, 256]     # MLP after the trunk
+hidden_sizes: []             # hidden layers of the head after the trunk ([]: linear)
 trunk_size: 256              # width of the shared trunk over the sense encodings
+trunk_layers: 2              # depth of the shared trunk
 activation: relu             # relu, elu, tanh, silu
 init_alpha: 0.1              # initial entropy temperature
 target_entropy_group: null   # null: -N

@@ -1,8 +1,9 @@
 # Hierarchical actor: group action network (K tanh-normal actions) + unit action network
 # (N adjustment weights), then refinement e_i = clip(a_G[g(i)] * (1 + A w_i), 0, 1).
 name: hierarchical
-hidden_sizes: [256, 256]     # MLP of each head after the trunk
+hidden_sizes: []             # hidden layers of each head after the trunk ([]: linear heads)
 trunk_size: 256              # width of the shared trunk over the sense encodings
+trunk_layers: 2              # depth of the shared trunk
 activation: relu             # relu, elu, tanh, silu
 init_alpha: 0.1              # initial entropy temperature of each head
 target_entropy_group: null   # null: -K
