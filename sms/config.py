@@ -46,6 +46,7 @@ class CollectorConfig:
     init_random_frames: int = 1_000  # uniformly random excitations before the policy acts (first stage only)
     frames_per_batch: int = 50  # frames collected between rounds of updates
     max_frames_per_traj: int = -1  # -1: episodes end only by the task
+    max_seconds: Optional[float] = None  # wall-clock budget of each stage (None: frames only)
 
 
 @dataclasses.dataclass

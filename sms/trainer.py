@@ -101,6 +101,8 @@ def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelab
     """One memmap buffer for every stage; ``relabel`` recomputes rewards when sampling."""
     from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
+    # The scratch memmaps are working state: checkpoints hold the buffer's contents.
+    shutil.rmtree(scratch_dir, ignore_errors=True)
     scratch_dir.mkdir(parents=True, exist_ok=True)
     return TensorDictReplayBuffer(
         storage=LazyMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir)),
@@ -383,6 +385,9 @@ class Trainer:
                     self.save_checkpoint()
                     last_ckpt = self.frames
                 if should_advance(stage, self.stage_frames, stats, episodes):
+                    break
+                if cfg.collector.max_seconds is not None and time.perf_counter() - t0 >= cfg.collector.max_seconds:
+                    log.info("stage %d: wall-clock budget of %.0f s reached", number, cfg.collector.max_seconds)
                     break
         finally:
             bar.close()

@@ -25,6 +25,7 @@ collector:
   init_random_frames: 1000   # random excitations before the policy acts (first stage of a run only)
   frames_per_batch: 50       # frames collected between rounds of updates
   max_frames_per_traj: -1    # -1: episodes end only by the task
+  max_seconds: null          # wall-clock budget of each stage in seconds (null: frames only)
 
 optim:
   utd_ratio: 1.0             # gradient updates per collected frame

@@ -1,9 +1,13 @@
 """reach: the right arm reaches random targets with the index fingertip (the fast task).
 
 The body is myo-sim's right arm (``myoarm_r``, 63 muscle-tendon units, fixed
-base).  Each episode puts a target at a random point within ``target_radius``
-of where the fingertip starts (stage 1: near the start pose; later stages:
-farther) and the policy has ``time_limit`` seconds to bring the fingertip there.
+base).  Every episode starts from the arm's passive rest pose: the pose it
+settles into with zero excitation under gravity (found once, after compiling,
+by simulating ``settle_time`` seconds from the reference pose), so that staying
+still needs no effort.  A target is put at a random point within
+``target_radius`` of where the fingertip rests (stage 1: near the start pose;
+later stages: farther) and the policy has ``time_limit`` seconds to bring the
+fingertip there.
 Reward terms: ``distance`` (minus the fingertip-target distance in metres),
 ``effort`` (minus the mean squared muscle activation) and ``bonus`` (1 while the
 fingertip is within ``tolerance``).  Success: within ``tolerance`` at the end.
@@ -59,6 +63,7 @@ class Reach(SMSTask):
             "target_min": 0.0,  # m: and at least this far from it
             "tolerance": 0.03,  # m: success radius
             "qpos_noise": 0.0,  # rad: uniform noise on the initial joint angles
+            "settle_time": 2.0,  # s: passive simulation that finds the rest pose
         }
 
     @property
@@ -66,12 +71,24 @@ class Reach(SMSTask):
         return self._task_observables
 
     def after_compile(self, physics, random_state):
-        physics.forward()
+        # The passive rest pose: settle from the reference pose with zero excitation.
+        with physics.reset_context():
+            self._walker.reinitialize_pose(physics)
+        physics.set_control(np.zeros(physics.model.nu))
+        for _ in range(int(round(self.constraints["settle_time"] / physics.model.opt.timestep))):
+            physics.step()
+        self._rest_qpos = physics.data.qpos.copy()
         self._start_tip = physics.bind(self._tip).xpos.copy()
 
     def initialize_episode(self, physics, random_state):
         super().initialize_episode(physics, random_state)
-        self._walker.reinitialize_pose(physics, random_state, noise=self.constraints["qpos_noise"])
+        qpos = self._rest_qpos.copy()
+        noise = self.constraints["qpos_noise"]
+        if noise > 0:
+            qpos += random_state.uniform(-noise, noise, size=qpos.shape)
+        physics.data.qpos[:] = qpos
+        physics.data.qvel[:] = 0.0
+        physics.data.act[:] = 0.0
         r_max, r_min = self.constraints["target_radius"], self.constraints["target_min"]
         direction = random_state.normal(size=3)
         direction /= np.linalg.norm(direction) + 1e-12

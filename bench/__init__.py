@@ -1,0 +1,1 @@
+"""Benchmarks: each prints one JSON line per figure (ratios measured side by side where it compares)."""

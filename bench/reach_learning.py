@@ -1,0 +1,70 @@
+"""Does it learn? Train ``reach`` stage 1 on the CPU under a wall-clock budget, then evaluate.
+
+    python -m bench.reach_learning [--minutes 30] [--out runs/bench/reach_learning] [key=value ...]
+
+Prints one JSON line: frames, updates, wall time, training success over the last 50
+episodes, the deterministic policy's success over 50 fresh episodes (target: >= 0.8),
+and the path of the learning curve PNG. Extra ``key=value`` arguments are Hydra overrides.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--minutes", type=float, default=30.0, help="wall-clock budget of the training")
+    p.add_argument("--out", default="runs/bench/reach_learning", help="run directory (emptied first)")
+    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
+    p.add_argument("--threads", type=int, default=2, help="torch threads of the learner")
+    p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. optim.utd_ratio=0.5")
+    args = p.parse_args()
+
+    import torch
+    from hydra import compose, initialize_config_module
+
+    from sms.config import register_configs, to_typed
+    from sms.curricula import Curriculum
+    from sms.evaluate import evaluate
+    from sms.trainer import Trainer, make_env_factory
+
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    shutil.rmtree(out, ignore_errors=True)
+    register_configs()
+    with initialize_config_module("sms.conf", version_base=None):
+        cfg = compose("config", overrides=["+task=reach", f"run_dir={out}", "logger.progress_bar=false",
+                                           f"collector.max_seconds={args.minutes * 60}", *args.overrides])
+    typed = to_typed(cfg)
+    curriculum = Curriculum.from_dict(dict(task=typed.curriculum.task, stages=typed.curriculum.stages))
+    t0 = time.perf_counter()
+    trainer = Trainer(typed, curriculum, out, stage=1)
+    summary = trainer.run()["stage1"]
+    wall = time.perf_counter() - t0
+    env = make_env_factory(typed, curriculum.stage(1), seed=typed.seed + 12345)()
+    result = evaluate(trainer.agent.actor, env, episodes=args.episodes)
+    env.close()
+    print(json.dumps({
+        "figure": "reach_learning_stage1",
+        "frames": trainer.frames,
+        "updates": trainer.updates,
+        "wall_s": round(wall, 1),
+        "train_success_last50": summary["success"],
+        "train_return_last50": summary["return"],
+        "eval_success": result["success"],
+        "eval_return": result["return"],
+        "eval_episodes": args.episodes,
+        "target_success": 0.8,
+        "learning_curve": str(out / "learning_curve.png"),
+        "threads": torch.get_num_threads(),
+    }))
+
+
+if __name__ == "__main__":
+    main()

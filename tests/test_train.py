@@ -1,0 +1,144 @@
+"""The trainer: a tiny run reaches the update step, stage 2 continues stage 1, the CLI rejects bad input."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+
+from sms.config import register_configs, to_typed
+from sms.curricula import Curriculum
+from sms.trainer import Trainer, latest_checkpoint
+
+TINY = [
+    "+task=reach",
+    "collector.init_random_frames=60",
+    "collector.frames_per_batch=20",
+    "optim.batch_size=16",
+    "optim.utd_ratio=0.5",
+    "replay_buffer.size=5000",
+    "logger.log_interval=20",
+    "logger.progress_bar=false",
+    "checkpoint.interval=100",
+    "model.actor.trunk_size=32",
+    "model.critic.hidden_sizes=[32,32]",
+    "model.encoder.hidden_sizes=[16]",
+    "model.encoder.out_features=8",
+    "curriculum.stages.0.advance.frames=120",
+    "curriculum.stages.1.advance.frames=80",
+]
+
+
+def _trainer(run_dir: Path, stage=None, extra=()):
+    register_configs()
+    with initialize_config_module("sms.conf", version_base=None):
+        cfg = compose("config", overrides=TINY + [f"run_dir={run_dir}", *extra])
+    typed = to_typed(cfg)
+    cur = Curriculum.from_dict(dict(task=typed.curriculum.task, stages=typed.curriculum.stages))
+    return Trainer(typed, cur, run_dir, stage=stage)
+
+
+def _params(module):
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def test_tiny_run_reaches_update_step_and_changes_parameters(tmp_path):
+    tr = _trainer(tmp_path / "run", stage=1)
+    before = _params(tr.agent.loss)
+    summary = tr.run()
+    assert tr.frames == 120
+    assert tr.updates > 0 and summary["stage1"]["updates"] == tr.updates
+    after = _params(tr.agent.loss)
+    actor_keys = [k for k in before if k.startswith("actor_network_params")]
+    critic_keys = [k for k in before if k.startswith("qvalue_network_params")]
+    assert any(not torch.equal(before[k], after[k]) for k in actor_keys)
+    assert any(not torch.equal(before[k], after[k]) for k in critic_keys)
+    # losses, alpha and reward terms are logged
+    logged = {k for row in tr.history for k in row}
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha_group", "reward_terms/distance", "fps"):
+        assert key in logged, key
+    scalars = tmp_path / "run" / "logs" / "train" / "scalars"
+    assert (scalars / "loss_qvalue.csv").is_file()
+    assert latest_checkpoint(tmp_path / "run") is not None
+
+
+def test_stage2_continues_from_stage1(tmp_path):
+    run = tmp_path / "run"
+    first = _trainer(run, stage=1)
+    first.run()
+    size1, frames1 = len(first.buffer), first.frames
+    weights1 = _params(first.agent.loss)
+    assert size1 == frames1 == 120
+    second = _trainer(run, stage=2)
+    # restored: the frame counter, the buffer and the weights of stage 1
+    assert second.frames == frames1 and len(second.buffer) == size1
+    restored = _params(second.agent.loss)
+    assert all(torch.equal(weights1[k], restored[k]) for k in weights1)
+    torch.testing.assert_close(second.buffer.storage.get(slice(0, size1))["observation", "target"],
+                               first.buffer.storage.get(slice(0, size1))["observation", "target"])
+    second.run()
+    assert second.frames == frames1 + 80
+    assert len(second.buffer) == size1 + 80
+    assert second.completed[-1] == 2 and second.stage_no == 2
+
+
+def test_stage2_without_checkpoint_starts_from_scratch_with_warning(tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="sms.train"):
+        tr = _trainer(tmp_path / "fresh", stage=2)
+    assert tr.frames == 0 and len(tr.buffer) == 0
+    assert any("from scratch" in r.message for r in caplog.records)
+
+
+def _cli(*args, cwd):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    return subprocess.run([sys.executable, "-m", "sms.train", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["+task=walkk"], "valid choices: reach"),
+        (["+task=reach", "+stage=9"], "valid choices: 1, 2"),
+        (["+task=reach", "+stage=two"], "integer"),
+        (["+task=reach", "grouping=dynsin"], "valid choices: anatomical, none"),
+        (["+task=reach", "body.name=/nope.xml"], "valid choices"),
+    ],
+)
+def test_cli_bad_input_exit_2_one_line_nothing_written(tmp_path, args, needle):
+    res = _cli(*args, f"run_dir={tmp_path / 'r'}", cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], res.stderr
+    assert not (tmp_path / "r").exists() and not (tmp_path / "runs").exists()
+
+
+def test_cli_runs_a_stage_end_to_end(tmp_path):
+    res = _cli(*TINY, "+stage=1", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = tmp_path / "runs" / "reach" / "default"
+    assert (run / "config.yaml").is_file()
+    assert (run / "learning_curve.png").is_file()
+    assert latest_checkpoint(run) is not None
+    hist = json.loads((run / "history.json").read_text())
+    assert hist[-1]["updates"] > 0
+
+
+def test_rendering_after_dm_control_with_torch_stack_does_not_crash(tmp_path):
+    """Mesa EGL + triton's LLVM: importing sms.envs first must keep the process alive."""
+    code = (
+        "import sms.envs.body as b\n"
+        "from dm_control import mujoco\n"
+        "p = mujoco.Physics.from_xml_string('<mujoco><worldbody><light pos=\"0 0 2\"/>"
+        "<geom type=\"sphere\" size=\".1\"/></worldbody></mujoco>')\n"
+        "img = p.render(32, 32)\n"
+        "import tensordict, torchrl\n"
+        "print(img.mean() > 0)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, MUJOCO_GL="egl"),
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().endswith("True")
