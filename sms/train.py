@@ -5,7 +5,8 @@ from the latest checkpoint and replay buffer of the same run directory when ther
 is one).  Hydra is kept thin: the config becomes a typed
 :class:`~sms.config.TrainConfig` and plain constructors do the rest.
 
-Without ``+task`` the embedded default is a short ``reach`` training.
+Without ``+task`` the embedded default is a short ``reach`` training (both
+stages, 100 s of wall-clock each) into ``runs/reach/quickstart``.
 """
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ from pathlib import Path
 
 from sms.registry import cli_error
 
-#: the embedded default of ``python -m sms.train`` (no task given): a short reach run
-DEFAULT_OVERRIDES = ["+task=reach", "name=quickstart"]
+#: the embedded default of ``python -m sms.train`` (no task given): both reach stages, 100 s each
+DEFAULT_OVERRIDES = ["+task=reach", "name=quickstart", "collector.max_seconds=100"]
 
 _GROUPS = ("task", "body", "grouping", "curriculum", "logger", "model/actor", "model/critic", "model/encoder")
 

@@ -159,8 +159,13 @@ def make_logger(cfg: TrainConfig, run_dir: Path):
     if cfg.logger.backend == "csv":
         return CSVLogger(exp_name="train", log_dir=str(log_dir))
     if cfg.logger.backend == "tensorboard":
+        import importlib.util
+
         from torchrl.record.loggers import TensorboardLogger
 
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ValueError("logger.backend=tensorboard needs the tensorboard package "
+                             "(.venv/bin/pip install tensorboard); or use logger=csv")
         return TensorboardLogger(exp_name="train", log_dir=str(log_dir))
     raise ValueError(f"unknown logger.backend {cfg.logger.backend!r}; valid choices: csv, tensorboard")
 
