@@ -128,3 +128,30 @@ def test_gymnasium_adapter_passes_env_checker():
     obs, r, term, trunc, info = env.step(env.action_space.sample())
     assert set(info["reward_terms"]) == {"distance", "effort", "bonus"}
     env.close()
+
+
+def test_multiprocess_collector_with_the_hierarchical_policy():
+    from torchrl.collectors import MultiSyncCollector
+
+    from sms.modules import AgentConfig, make_agent
+    from sms.modules.grouping import make_grouping
+
+    probe = make_env("reach", seed=0)
+    w = probe.task.walker
+    grouping = make_grouping("anatomical", w.muscle_names, w.muscle_regions)
+    agent = make_agent(probe.observation_spec, probe.n_units, grouping.group_index,
+                       AgentConfig(trunk_size=16, trunk_layers=1, critic_hidden=[16], encoder_hidden=[8], encoder_out=8))
+    probe.close()
+    collector = MultiSyncCollector([EnvFactory("reach", seed=1), EnvFactory("reach", seed=2)], agent.actor,
+                                   frames_per_batch=20, total_frames=20)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    data = batches[0]
+    assert data.numel() == 20
+    for key in [("action", "group"), ("action", "unit"), ACTION_KEY, ("next", "reward_terms", "distance")]:
+        assert key in data.keys(True), key
+    assert data["action", "group"].shape[-1] == grouping.k
+    exc = data[ACTION_KEY]
+    assert ((exc >= 0) & (exc <= 1)).all()
