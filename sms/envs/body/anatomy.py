@@ -324,7 +324,8 @@ def _add_hinge(body, spec_: P.HingeSpec, name: str, pos) -> None:
         type=mujoco.mjtJoint.mjJNT_HINGE,
         pos=list(map(float, pos)),
         axis=list(spec_.axis),
-        range=[math.radians(spec_.range_deg[0]), math.radians(spec_.range_deg[1])],
+        # rounded to what MJCF text keeps (6 significant digits), so the converted model is identical
+        range=[round(math.radians(spec_.range_deg[0]), 5), round(math.radians(spec_.range_deg[1]), 5)],
         limited=mujoco.mjtLimited.mjLIMITED_TRUE,
         stiffness=[spec_.stiffness, 0.0, 0.0],
         springref=0.0,
