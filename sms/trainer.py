@@ -89,6 +89,7 @@ def make_agent(cfg: TrainConfig, env, grouping):
         target_entropy_group=a.target_entropy_group,
         target_entropy_unit=a.target_entropy_unit,
         refinement_max=0.0 if flat else a.refinement_max,
+        init_excitation=a.init_excitation,
         gamma=cfg.optim.gamma,
         tau=1.0 - cfg.optim.target_update_polyak,
     )

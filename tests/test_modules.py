@@ -366,3 +366,24 @@ def test_priority_is_written():
     data = batch_for(obs_spec())
     agent.loss(data)
     assert data["td_error"].shape == (B,)
+
+
+def test_initial_excitation_prior_sets_the_median_of_the_untrained_policy():
+    from tensordict import TensorDict
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from sms.modules import AgentConfig, make_agent
+
+    spec = Composite(observation=Composite(joint_pos=Unbounded(shape=(12,))))
+    td = TensorDict({("observation", "joint_pos"): torch.randn(512, 12)}, batch_size=[512])
+    medians = {}
+    for prior in (None, 0.1):
+        torch.manual_seed(0)
+        agent = make_agent(spec, 20, torch.arange(20) // 2, AgentConfig(init_excitation=prior, trunk_size=32))
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            medians[prior] = agent.actor(td.clone())["action", "excitation"].median().item()
+    assert abs(medians[None] - 0.5) < 0.1
+    assert 0.05 < medians[0.1] < 0.2
+    with pytest.raises(ValueError, match="init_excitation"):
+        make_agent(spec, 20, torch.arange(20) // 2, AgentConfig(init_excitation=1.5))
