@@ -125,6 +125,22 @@ def test_cli_runs_a_stage_end_to_end(tmp_path):
     assert latest_checkpoint(run) is not None
     hist = json.loads((run / "history.json").read_text())
     assert hist[-1]["updates"] > 0
+    # the trained policy evaluates from the run directory, and renders a video
+    env = dict(os.environ, MUJOCO_GL="egl")
+    res = subprocess.run([sys.executable, "-m", "sms.evaluate", f"run_dir={run}", "episodes=2",
+                          f"video={tmp_path / 'reach.gif'}"], env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    result = json.loads(res.stdout.strip().splitlines()[-1])
+    assert result["episodes"] == 2 and 0.0 <= result["success"] <= 1.0 and result["length"] == 50
+    assert (tmp_path / "reach.gif").stat().st_size > 1000
+
+
+def test_evaluate_rejects_a_missing_run_directory(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "sms.evaluate", f"run_dir={tmp_path / 'none'}"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not a run directory" in lines[0]
 
 
 def test_rendering_after_dm_control_with_torch_stack_does_not_crash(tmp_path):
