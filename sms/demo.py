@@ -45,10 +45,14 @@ def passive_environment(body: str, seconds: float, seed: int = 0):
 class PassiveTask(composer.Task):
     """Stand in the reference pose and let the body go: no excitation, no reward."""
 
-    def __init__(self, walker, arena):
+    def __init__(self, walker, arena, senses=None, control_timestep: float = CONTROL_TIMESTEP):
+        """``senses``: names of the senses to switch on (None: the proprioception group)."""
         self._walker, self._arena = walker, arena
-        self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
-        walker.observables.enable_group("proprioception")
+        self.set_timesteps(control_timestep=control_timestep, physics_timestep=PHYSICS_TIMESTEP)
+        if senses is None:
+            walker.observables.enable_group("proprioception")
+        else:
+            walker.observables.enable_senses(senses)
 
     @property
     def root_entity(self):

@@ -6,38 +6,22 @@ import numpy as np
 import pytest
 from dm_control import composer
 
+from sms.demo import PassiveTask
 from sms.envs.arenas import FloorArena
 from sms.envs.body import build_spec, load_body
 from sms.envs.senses import SENSES
 from sms.envs.walker import MuscleWalker
 
 
-class _AllSenses(composer.Task):
-    def __init__(self, walker, arena):
-        self._walker, self._arena = walker, arena
-        self.set_timesteps(control_timestep=0.02, physics_timestep=0.002)
-        walker.set_control_substeps(10)
-        walker.observables.enable_senses(walker.observables.senses)
-
-    @property
-    def root_entity(self):
-        return self._arena
-
-    def initialize_episode(self, physics, random_state):
-        self._walker.reinitialize_pose(physics, random_state)
-
-    def get_reward(self, physics):
-        return 0.0
-
-
 @pytest.fixture(scope="module")
 def human():
     from sms.describe import describe
 
-    walker = MuscleWalker(body="sms_human")
+    walker = MuscleWalker(body="sms_human", substeps=10)
     arena = FloorArena()
     arena.attach_walker(walker)
-    env = composer.Environment(_AllSenses(walker, arena), random_state=0, strip_singleton_obs_buffer_dim=True,
+    task = PassiveTask(walker, arena, senses=walker.observables.senses, control_timestep=0.02)
+    env = composer.Environment(task, random_state=0, strip_singleton_obs_buffer_dim=True,
                                recompile_mjcf_every_episode=False)
     described, _ = describe("sms_human")
     yield env, walker, described

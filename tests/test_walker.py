@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from dm_control import composer, mjcf
 
+from sms.demo import PassiveTask
 from sms.envs.arenas import FloorArena
 from sms.envs.senses import SENSES, SenseOptions, sense_options
 from sms.envs.walker import MuscleWalker, WalkerFactory
@@ -17,30 +18,12 @@ from test_body import tiny_arm_xml
 SUBSTEPS = 5
 
 
-class _Stand(composer.Task):
-    """Stand in the reference pose with random excitation from the test."""
-
-    def __init__(self, walker, arena, senses=()):
-        self._walker, self._arena = walker, arena
-        self.set_timesteps(control_timestep=0.002 * SUBSTEPS, physics_timestep=0.002)
-        walker.observables.enable_senses(senses)
-
-    @property
-    def root_entity(self):
-        return self._arena
-
-    def initialize_episode(self, physics, random_state):
-        self._walker.reinitialize_pose(physics, random_state)
-
-    def get_reward(self, physics):
-        return 0.0
-
-
 def make_env(body="myolegs", senses=None, enable=("joint_pos",), substeps=SUBSTEPS, seed=0):
     walker = MuscleWalker(body=body, senses=senses, substeps=substeps)
     arena = FloorArena()
     arena.attach_walker(walker)
-    env = composer.Environment(_Stand(walker, arena, enable), random_state=seed, strip_singleton_obs_buffer_dim=True)
+    task = PassiveTask(walker, arena, senses=enable, control_timestep=0.002 * SUBSTEPS)
+    env = composer.Environment(task, random_state=seed, strip_singleton_obs_buffer_dim=True)
     return env, walker
 
 
@@ -145,7 +128,7 @@ def test_delay_without_substeps_is_an_error():
     walker = MuscleWalker(body="myolegs", senses={"joint_pos": SenseOptions(delay=1)})
     arena = FloorArena()
     arena.attach_walker(walker)
-    env = composer.Environment(_Stand(walker, arena, ["joint_pos"]), strip_singleton_obs_buffer_dim=True)
+    env = composer.Environment(PassiveTask(walker, arena, senses=["joint_pos"], control_timestep=0.002 * SUBSTEPS), strip_singleton_obs_buffer_dim=True)
     with pytest.raises(RuntimeError, match="set_control_substeps"):
         env.reset()
     walker.set_control_substeps(SUBSTEPS)
@@ -184,7 +167,7 @@ def test_fixed_body_with_an_eye_renders_vision(tmp_path):
     assert "vision_left" in walker.observables.senses and "vision_right" not in walker.observables.senses
     arena = FloorArena()
     arena.attach_walker(walker)
-    env = composer.Environment(_Stand(walker, arena, ["vision_left", "muscle_length"]),
+    env = composer.Environment(PassiveTask(walker, arena, senses=["vision_left", "muscle_length"], control_timestep=0.002 * SUBSTEPS),
                                strip_singleton_obs_buffer_dim=True)
     ts = env.reset()
     image = ts.observation["walker/vision_left"]
