@@ -319,21 +319,10 @@ class Trainer:
 
     # --------------------------------------------------------------- loop
     def update(self) -> dict[str, float]:
-        batch = self.buffer.sample()
-        loss_td = self.agent.loss(batch)
-        total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
-        for opt in self.optimizers.values():
-            opt.zero_grad(set_to_none=True)
-        total.backward()
-        if self.cfg.optim.max_grad_norm is not None:
-            for opt in self.optimizers.values():
-                for group in opt.param_groups:
-                    torch.nn.utils.clip_grad_norm_(group["params"], self.cfg.optim.max_grad_norm)
-        for opt in self.optimizers.values():
-            opt.step()
-        self.agent.target_updater.step()
+        """Sample a relabelled batch and make one update of actor, critics, temperatures and targets."""
+        losses = self.agent.update(self.buffer.sample(), self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm)
         self.updates += 1
-        return {k: float(v.detach().mean()) for k, v in loss_td.items() if v.numel() >= 1}
+        return {k: float(v.mean()) for k, v in losses.items() if v.numel() >= 1}
 
     def run(self) -> dict[str, Any]:
         summary: dict[str, Any] = {}

@@ -108,10 +108,12 @@ class Agent:
             opts["alpha"] = torch.optim.Adam([self.loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
         return opts
 
-    def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer]) -> TensorDictBase:
+    def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer],
+               max_grad_norm: float | None = None) -> TensorDictBase:
         """One SAC update on a (relabelled) batch: losses, one backward, optimiser steps, target update.
 
         A single backward of the summed losses is exact: each loss moves only its own parameters.
+        ``max_grad_norm`` clips the gradient norm of each optimiser's parameters.
         """
         losses = self.loss(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
@@ -119,6 +121,9 @@ class Agent:
             opt.zero_grad(set_to_none=True)
         total.backward()
         for opt in optimizers.values():
+            if max_grad_norm is not None:
+                for group in opt.param_groups:
+                    torch.nn.utils.clip_grad_norm_(group["params"], max_grad_norm)
             opt.step()
         self.target_updater.step()
         return losses.detach()
