@@ -5,6 +5,12 @@ and has no side effects.
 """
 from __future__ import annotations
 
+from sms._preload import preload_triton
+
+# Not a convenience: triton must be loaded before Mesa's EGL (dm_control rendering) or the
+# process segfaults later, whichever sms module is imported first (see sms/_preload.py).
+preload_triton()
+
 __version__ = "0.1.0"
 
 __all__ = ["make_env", "__version__"]

@@ -143,18 +143,15 @@ def test_evaluate_rejects_a_missing_run_directory(tmp_path):
     assert len(lines) == 1 and "not a run directory" in lines[0]
 
 
-def test_rendering_after_dm_control_with_torch_stack_does_not_crash(tmp_path):
-    """Mesa EGL + triton's LLVM: importing sms.envs first must keep the process alive."""
-    code = (
-        "import sms.envs.body as b\n"
-        "from dm_control import mujoco\n"
-        "p = mujoco.Physics.from_xml_string('<mujoco><worldbody><light pos=\"0 0 2\"/>"
-        "<geom type=\"sphere\" size=\".1\"/></worldbody></mujoco>')\n"
-        "img = p.render(32, 32)\n"
-        "import tensordict, torchrl\n"
-        "print(img.mean() > 0)\n"
-    )
-    res = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, MUJOCO_GL="egl"),
-                         capture_output=True, text=True, timeout=300)
+@pytest.mark.parametrize("module", ["sms.demo", "sms.describe"])
+def test_entry_points_render_and_import_torch_without_crashing(tmp_path, module):
+    """Mesa's EGL and triton's LLVM: whichever sms module runs first, the process must survive."""
+    out = tmp_path / "demo.png"
+    args = ["body=myoarm_r"] + ([f"out={out}", "seconds=0.1"] if module == "sms.demo" else [])
+    res = subprocess.run([sys.executable, "-m", module, *args], env=dict(os.environ, MUJOCO_GL="egl"),
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert res.stdout.strip().endswith("True")
+    info = json.loads(res.stdout.strip().splitlines()[-1])
+    assert info["counts"]["muscle_tendon_units"] == 63
+    if module == "sms.demo":
+        assert out.stat().st_size > 1000
