@@ -92,6 +92,7 @@ class EncoderConfig:
     name: str = "mlp"  # per-sense encoder kind (registry in sms.modules)
     hidden_sizes: list[int] = field(default_factory=lambda: [64])  # MLP of each sense encoder
     out_features: int = 64  # encoding width of each sense
+    input_transform: str = "symlog"  # symlog (scale-free raw senses) or none
 
 
 @dataclasses.dataclass

@@ -85,6 +85,7 @@ def make_agent(cfg: TrainConfig, env, grouping):
         activation=a.activation,
         encoder_hidden=list(e.hidden_sizes),
         encoder_out=e.out_features,
+        encoder_input_transform=e.input_transform,
         init_alpha=a.init_alpha,
         target_entropy_group=a.target_entropy_group,
         target_entropy_unit=a.target_entropy_unit,

@@ -46,6 +46,7 @@ class AgentConfig:
     encoder: str = "mlp"  # default sense encoder (a key of sms.modules.encoders.ENCODERS)
     encoder_hidden: list[int] = field(default_factory=lambda: [64])  # hidden layers of the default encoder
     encoder_out: int = 64  # encoding width of the default encoder
+    encoder_input_transform: str = "symlog"  # scale-free input of the default encoder (symlog, none)
     encoders: dict[str, EncoderConfig] = field(default_factory=dict)  # per-sense overrides ("touch", "state.com")
     init_alpha: float = 1.0  # initial entropy temperature of each head
     target_entropy_group: float | None = None  # target entropy of the group head (None: -K)
@@ -59,7 +60,8 @@ class AgentConfig:
 
     @property
     def default_encoder(self) -> EncoderConfig:
-        return EncoderConfig(name=self.encoder, hidden=list(self.encoder_hidden), out_features=self.encoder_out)
+        return EncoderConfig(name=self.encoder, hidden=list(self.encoder_hidden), out_features=self.encoder_out,
+                             input_transform=self.encoder_input_transform)
 
     @property
     def trunk(self) -> list[int]:

@@ -41,6 +41,7 @@ class EncoderConfig:
     name: str = "mlp"  # a key of ENCODERS
     hidden: list[int] = field(default_factory=lambda: [64])  # hidden layer sizes (mlp)
     out_features: int = 64  # size of the encoding (mlp)
+    input_transform: str = "symlog"  # "symlog": sign(x) log(1 + |x|) on the raw entry (mlp); "none"
     params: dict[str, Any] = field(default_factory=dict)  # extra options of other encoders
 
 
@@ -82,12 +83,27 @@ class _Flatten(nn.Module):
         return x.flatten(-self.n_dims)
 
 
+class Symlog(nn.Module):
+    """``sign(x) * log(1 + |x|)``: senses span metres, radians and kilonewtons (muscle forces reach
+    ~2 kN while lengths are ~0.2 m); symlog brings them to one scale without running statistics,
+    and is the identity near zero, so small signals (a 2 cm target offset) pass unchanged."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.sign(x) * torch.log1p(x.abs())
+
+
+INPUT_TRANSFORMS = {"symlog": Symlog, "none": nn.Identity}
+
+
 @ENCODERS.register("mlp")
 def mlp_encoder(in_shape: torch.Size, cfg: EncoderConfig, activation: type[nn.Module]) -> nn.Module:
-    """Flatten, then an MLP ending in ``activation`` (so the trunk sees bounded-below features)."""
+    """Flatten, optionally symlog, then an MLP ending in ``activation`` (bounded-below features)."""
     flat = _Flatten(in_shape)
+    if cfg.input_transform not in INPUT_TRANSFORMS:
+        raise ValueError(f"unknown input_transform {cfg.input_transform!r}; valid choices: "
+                         f"{', '.join(INPUT_TRANSFORMS)}")
     net = mlp(flat.out_features, cfg.hidden, cfg.out_features, activation, final_activation=True)
-    seq = nn.Sequential(flat, net)
+    seq = nn.Sequential(flat, INPUT_TRANSFORMS[cfg.input_transform](), net)
     seq.out_features = net.out_features
     return seq
 

@@ -2,3 +2,4 @@
 name: mlp
 hidden_sizes: [64]           # hidden layers of each sense encoder
 out_features: 64             # encoding width of each sense
+input_transform: symlog      # sign(x) log(1+|x|) on each raw sense (forces in N, lengths in m); or none
