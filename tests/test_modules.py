@@ -387,3 +387,19 @@ def test_initial_excitation_prior_sets_the_median_of_the_untrained_policy():
     assert 0.05 < medians[0.1] < 0.2
     with pytest.raises(ValueError, match="init_excitation"):
         make_agent(spec, 20, torch.arange(20) // 2, AgentConfig(init_excitation=1.5))
+
+
+def test_symlog_input_transform_tames_kilonewton_forces_and_keeps_small_signals():
+    from sms.modules.encoders import ENCODERS, EncoderConfig, Symlog
+
+    x = torch.tensor([-1900.0, -0.02, 0.0, 0.02, 1900.0])
+    y = Symlog()(x)
+    assert y.abs().max() < 8.0  # log(1 + 1900) ~ 7.55
+    torch.testing.assert_close(y[1:4], x[1:4], atol=3e-4, rtol=0)  # identity near zero
+    assert torch.equal(torch.sign(y), torch.sign(x))
+    enc = ENCODERS.get("mlp")(torch.Size([5]), EncoderConfig(hidden=[4], out_features=3), torch.nn.ReLU)
+    raw = ENCODERS.get("mlp")(torch.Size([5]), EncoderConfig(hidden=[4], out_features=3, input_transform="none"),
+                              torch.nn.ReLU)
+    assert isinstance(enc[1], Symlog) and isinstance(raw[1], torch.nn.Identity)
+    with pytest.raises(ValueError, match="valid choices: symlog, none"):
+        ENCODERS.get("mlp")(torch.Size([5]), EncoderConfig(input_transform="zscore"), torch.nn.ReLU)
