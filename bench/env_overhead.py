@@ -1,0 +1,403 @@
+"""What does the TorchRL env cost on top of the physics?
+
+    python -m bench.env_overhead [--body myoarm_r|myolegs|myofullbody|sms_human] [--steps 200] [--reps 5]
+                                 [--senses a,b | --no-senses] [--profile 0]
+
+One control step (20 ms, 10 physics substeps) of three layers over the same compiled
+model, from the same state, with the same random excitations:
+
+* ``raw``: ``data.ctrl[:] = a; mujoco.mj_step(model, data, 10)`` on a copy of the env's ``MjData``;
+* ``physics``: ``physics.set_control(a)`` and 10 times ``physics.step()`` (dm_control's wrapper:
+  ``mj_step2`` + ``mj_step1`` per substep, inside its invalid-state check), as composer does;
+* ``composer``: ``composer.Environment.step(a)`` (task hooks, fault checks, observation updater);
+* ``torchrl``: ``ComposerEnv.step_and_maybe_reset(td)``, what a collector calls per frame.
+
+Every non-vision sense the body offers is on.  ``myoarm_r`` runs the ``reach`` task;
+the other bodies a passive task (:class:`sms.demo.PassiveTask`).  Layers run in
+interleaved repetitions (the order rotates); each figure is the median over
+repetitions of ms per control step, ratios are the median of the per-repetition
+ratios (``*_min`` fields: the same from the fastest repetition of each layer).
+Target: ``torchrl / raw <= 1.05``.
+
+Then each sense alone against no sense at all (the torchrl layer), in the same
+interleaved way: ``extra_ms`` is the median of the per-repetition differences.
+``--profile N`` adds cProfile's view of the torchrl layer: self time per package and
+the N functions of most self time (cProfile inflates Python calls, so the split
+is an upper bound of the Python overhead).
+
+One JSON line per figure: ``env_step_overhead``, ``sense_cost`` and, with
+``--profile``, ``env_step_profile``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+BODIES = ("myoarm_r", "myolegs", "myofullbody", "sms_human")
+CONTROL_TIMESTEP = 0.02  # s
+SUBSTEPS = 10  # physics steps of 2 ms per control step
+NO_TIME_LIMIT = 1e9  # s: no episode ends inside a timed block
+
+
+# ---------------------------------------------------------------------------- envs
+def _passive_task_class():
+    from sms.demo import PassiveTask
+
+    class BridgedPassiveTask(PassiveTask):
+        """:class:`PassiveTask` plus what :class:`ComposerEnv` reads from a task (no reward terms, no faults)."""
+
+        reward_terms: dict = {}
+        privileged_observables: tuple = ()
+        fault = None
+        failed = False
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.last_terms: dict = {}
+
+        def success(self, physics) -> float:
+            return 0.0
+
+    return BridgedPassiveTask
+
+
+def non_vision_senses() -> list[str]:
+    from sms.envs.senses import SENSES
+
+    return [n for n in SENSES.names() if SENSES.get(n).group != "vision"]
+
+
+def build_env(body: str, senses_on: Sequence[str], seed: int = 0):
+    """A :class:`ComposerEnv` on ``body`` with exactly ``senses_on`` (those the body offers) switched on.
+
+    ``myoarm_r``: the ``reach`` task (its ``target`` observable stays on);
+    other bodies: a passive task on the floor.  No time limit.
+    """
+    from sms.envs.senses import SENSES
+    from sms.envs.torchrl import ComposerEnv, EnvFactory
+
+    switches = {n: {"enabled": n in senses_on} for n in SENSES.names()}
+    if body == "myoarm_r":
+        factory = EnvFactory("reach", body=body, seed=seed, overrides={"senses": switches, "time_limit": NO_TIME_LIMIT})
+        env = factory()
+    else:
+        from dm_control import composer
+
+        from sms.envs.arenas import FloorArena
+        from sms.envs.walker import MuscleWalker
+
+        walker = MuscleWalker(body=body, senses=switches)
+        arena = FloorArena()
+        arena.attach_walker(walker)
+        task = _passive_task_class()(walker, arena, senses=list(senses_on), control_timestep=CONTROL_TIMESTEP)
+        walker.set_control_substeps(SUBSTEPS)
+        env = ComposerEnv(composer.Environment(task, time_limit=NO_TIME_LIMIT, random_state=seed,
+                                               raise_exception_on_physics_error=False,
+                                               strip_singleton_obs_buffer_dim=True))
+    env.set_seed(seed)
+    substeps = env.composer_env.task.physics_steps_per_control_step
+    if substeps != SUBSTEPS:
+        raise RuntimeError(f"expected {SUBSTEPS} substeps per control step, the task has {substeps}")
+    return env
+
+
+def offered_senses(env) -> list[str]:
+    """The walker senses in ``env``'s observations (the task's own observables left out)."""
+    from sms.envs.senses import SENSES
+
+    return [k[1] for k in env.observation_spec.keys(True, True)
+            if isinstance(k, tuple) and k[0] == "observation" and k[1] in SENSES]
+
+
+# ------------------------------------------------------------------------ timing
+def median(values: Sequence[float]) -> float:
+    return float(statistics.median(values))
+
+
+def interleaved(blocks: dict[str, Callable[[], float]], reps: int, warmup: bool = True) -> dict[str, list[float]]:
+    """Run every block once per repetition, rotating the order; ``block()`` returns its seconds."""
+    names = list(blocks)
+    if warmup:
+        for name in names:
+            blocks[name]()
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for rep in range(reps):
+        k = rep % len(names)
+        for name in names[k:] + names[:k]:
+            times[name].append(blocks[name]())
+    return times
+
+
+def paired_ratio(num: Sequence[float], den: Sequence[float]) -> float:
+    """Median over repetitions of ``num[r] / den[r]``."""
+    return median([a / b for a, b in zip(num, den, strict=True)])
+
+
+def random_excitations(steps: int, n_units: int, seed: int) -> np.ndarray:
+    """Uniform excitations in [0, 1], float32-exact (the TorchRL layer sends float32)."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.0, 1.0, size=(steps, n_units)).astype(np.float32).astype(np.float64)
+
+
+class StateSnapshot:
+    """The full integration state of one ``MjData``, to start every block from the same state."""
+
+    def __init__(self, model, data):
+        import mujoco
+
+        self._spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._state = np.empty(mujoco.mj_stateSize(model, self._spec))
+        mujoco.mj_getState(model, data, self._state, self._spec)
+
+    def restore(self, model, data) -> None:
+        import mujoco
+
+        mujoco.mj_setState(model, data, self._state, self._spec)
+        mujoco.mj_forward(model, data)
+
+
+class Layers:
+    """The raw / physics / composer / torchrl step loops over one env, each from the same snapshot."""
+
+    def __init__(self, env, steps: int, seed: int = 0):
+        import copy
+
+        import torch
+
+        from sms.envs.torchrl import ACTION_KEY
+
+        self.env, self.steps = env, steps
+        self.cenv = env.composer_env
+        self._td = env.reset()
+        physics = self.cenv.physics
+        self.model, self.data = physics.model.ptr, physics.data.ptr
+        self.raw_data = copy.copy(self.data)
+        self.snapshot = StateSnapshot(self.model, self.data)
+        self.actions = random_excitations(steps, env.n_units, seed)
+        self.torch_actions = [torch.as_tensor(a, dtype=torch.float32) for a in self.actions]
+        self._action_key = ACTION_KEY
+        self.end_time = self.data.time + steps * SUBSTEPS * self.model.opt.timestep
+        self.blocks_with_episode_end = 0  # blocks of the env layers where an episode ended (should stay 0)
+        self.final_qpos: dict[str, np.ndarray] = {}
+
+    def raw(self) -> float:
+        import mujoco
+
+        model, data = self.model, self.raw_data
+        self.snapshot.restore(model, data)
+        ctrl = data.ctrl
+        t0 = time.perf_counter()
+        for a in self.actions:
+            ctrl[:] = a
+            mujoco.mj_step(model, data, SUBSTEPS)
+        dt = time.perf_counter() - t0
+        self.final_qpos["raw"] = data.qpos.copy()
+        return dt
+
+    def physics(self) -> float:
+        physics = self.cenv.physics
+        self.snapshot.restore(self.model, self.data)
+        set_control, step = physics.set_control, physics.step
+        t0 = time.perf_counter()
+        for a in self.actions:
+            set_control(a)
+            for _ in range(SUBSTEPS):
+                step()
+        dt = time.perf_counter() - t0
+        self._finish("physics")
+        return dt
+
+    def composer(self) -> float:
+        self.snapshot.restore(self.model, self.data)
+        step = self.cenv.step
+        t0 = time.perf_counter()
+        for a in self.actions:
+            step(a)
+        dt = time.perf_counter() - t0
+        self._finish("composer")
+        return dt
+
+    def torchrl(self, profiler=None) -> float:
+        """The TorchRL layer (``profiler``: a ``cProfile.Profile`` to run over the timed loop only)."""
+        self.snapshot.restore(self.model, self.data)
+        td, key, step = self._td, self._action_key, self.env.step_and_maybe_reset
+        if profiler is not None:
+            profiler.enable()
+        t0 = time.perf_counter()
+        for a in self.torch_actions:
+            td.set(key, a)
+            _, td = step(td)
+        dt = time.perf_counter() - t0
+        if profiler is not None:
+            profiler.disable()
+        self._td = td
+        self._finish("torchrl")
+        return dt
+
+    def _finish(self, layer: str) -> None:
+        """Keep the final state; count a block whose episode ended (a reset puts the clock back)."""
+        self.final_qpos[layer] = self.data.qpos.copy()
+        if abs(self.data.time - self.end_time) > 1e-9:
+            self.blocks_with_episode_end += 1
+
+    def max_trajectory_gap(self) -> float:
+        """Largest |qpos difference| between the layers' final states (0: the same simulation)."""
+        ref = self.final_qpos["raw"]
+        return float(max(np.abs(q - ref).max() for q in self.final_qpos.values()))
+
+
+def ms(seconds: Sequence[float], steps: int) -> list[float]:
+    return [1e3 * s / steps for s in seconds]
+
+
+# ------------------------------------------------------------------------ figures
+def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[dict, "Layers"]:
+    env = build_env(body, non_vision_senses(), seed)
+    layers = Layers(env, steps, seed)
+    times = interleaved({"raw": layers.raw, "physics": layers.physics, "composer": layers.composer,
+                         "torchrl": layers.torchrl}, reps)
+    t = {k: ms(v, steps) for k, v in times.items()}
+    figure = {
+        "figure": "env_step_overhead",
+        "body": body,
+        "task": "reach" if body == "myoarm_r" else "passive",
+        "n_units": env.n_units,
+        "senses": offered_senses(env),
+        "substeps": SUBSTEPS,
+        "steps": steps,
+        "reps": reps,
+        "stat": "median over interleaved repetitions; ratios: median of per-repetition ratios; *_min: fastest",
+        "raw_ms": round(median(t["raw"]), 4),
+        "physics_ms": round(median(t["physics"]), 4),
+        "composer_ms": round(median(t["composer"]), 4),
+        "torchrl_ms": round(median(t["torchrl"]), 4),
+        "raw_ms_min": round(min(t["raw"]), 4),
+        "torchrl_ms_min": round(min(t["torchrl"]), 4),
+        "physics_over_raw": round(paired_ratio(t["physics"], t["raw"]), 3),
+        "composer_over_physics": round(paired_ratio(t["composer"], t["physics"]), 3),
+        "torchrl_over_composer": round(paired_ratio(t["torchrl"], t["composer"]), 3),
+        "torchrl_over_raw": round(paired_ratio(t["torchrl"], t["raw"]), 3),
+        "torchrl_over_raw_min": round(min(t["torchrl"]) / min(t["raw"]), 3),
+        "target_torchrl_over_raw": 1.05,
+        "max_trajectory_gap": layers.max_trajectory_gap(),
+        "blocks_with_episode_end": layers.blocks_with_episode_end,
+    }
+    return figure, layers
+
+
+def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: int = 0) -> dict:
+    configs = {"none": []} | {s: [s] for s in senses}
+    layers = {name: Layers(build_env(body, on, seed), steps, seed) for name, on in configs.items()}
+    times = interleaved({name: lay.torchrl for name, lay in layers.items()}, reps)
+    t = {k: ms(v, steps) for k, v in times.items()}
+    per_sense = {
+        s: {
+            "dim": int(layers[s].env.observation_spec["observation", s].shape.numel()),
+            "ms": round(median(t[s]), 4),
+            "extra_ms": round(median([a - b for a, b in zip(t[s], t["none"], strict=True)]), 4),
+        }
+        for s in senses
+    }
+    for lay in layers.values():
+        lay.env.close()
+    return {
+        "figure": "sense_cost",
+        "body": body,
+        "layer": "torchrl",
+        "steps": steps,
+        "reps": reps,
+        "stat": "median over interleaved repetitions; extra_ms: median of per-repetition (sense - none)",
+        "none_ms": round(median(t["none"]), 4),
+        "senses": per_sense,
+    }
+
+
+def profile_figure(layers: "Layers", top: int) -> dict:
+    """cProfile of the torchrl layer: self time per package and the ``top`` functions of most self time."""
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    layers.torchrl(profiler)
+    stats = pstats.Stats(profiler).stats  # (file, line, name) -> (cc, nc, tottime, cumtime, callers)
+    total = sum(v[2] for v in stats.values())
+    by_package: dict[str, float] = {}
+    rows = []
+    for (file, line, name), (_, calls, tottime, cumtime, _) in stats.items():
+        package = _package(file, name)
+        by_package[package] = by_package.get(package, 0.0) + tottime
+        rows.append((tottime, calls, cumtime, f"{_short(file)}:{line}({name})"))
+    rows.sort(reverse=True)
+    steps = layers.steps
+    return {
+        "figure": "env_step_profile",
+        "body": layers.env.composer_env.task.walker.body,
+        "layer": "torchrl",
+        "steps": steps,
+        "profiled_ms_per_step": round(1e3 * total / steps, 4),
+        "self_ms_per_step_by_package": {k: round(1e3 * v / steps, 4)
+                                        for k, v in sorted(by_package.items(), key=lambda kv: -kv[1])},
+        "top_self_time": [{"function": f, "calls_per_step": round(c / steps, 2),
+                           "self_ms_per_step": round(1e3 * t / steps, 4), "cum_ms_per_step": round(1e3 * cum / steps, 4)}
+                          for t, c, cum, f in rows[:top]],
+    }
+
+
+def _package(file: str, name: str) -> str:
+    if file == "~":  # a builtin: name like "<built-in method mujoco._functions.mj_step>"
+        for pkg in ("mujoco", "torch", "numpy"):
+            if pkg in name:
+                return f"{pkg} (native)"
+        return "python builtins"
+    path = file.replace(os.sep, "/")
+    for pkg in ("dm_control", "torchrl", "tensordict", "torch", "numpy", "mujoco", "dm_env", "sms", "bench"):
+        if f"/{pkg}/" in path:
+            return pkg
+    return "other python"
+
+
+def _short(file: str) -> str:
+    parts = file.replace(os.sep, "/").split("/")
+    return "/".join(parts[-3:])
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--body", default="myoarm_r", choices=BODIES)
+    p.add_argument("--steps", type=int, default=200, help="control steps per timed block")
+    p.add_argument("--reps", type=int, default=5, help="interleaved repetitions")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--senses", default=None,
+                   help="comma-separated senses of the per-sense figure (default: every one the body offers)")
+    p.add_argument("--no-senses", action="store_true", help="skip the per-sense figure")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="also profile the torchrl layer and list the N functions of most self time")
+    args = p.parse_args(argv)
+
+    import torch
+
+    import sms  # noqa: F401 - native library load order (sms/_preload.py)
+
+    torch.set_num_threads(1)
+    figure, layers = overhead_figure(args.body, args.steps, args.reps, args.seed)
+    print(json.dumps(figure), flush=True)
+    if args.profile:
+        print(json.dumps(profile_figure(layers, args.profile)), flush=True)
+    layers.env.close()
+    if not args.no_senses:
+        senses = figure["senses"] if args.senses is None else [s for s in args.senses.split(",") if s]
+        missing = sorted(set(senses) - set(figure["senses"]))
+        if missing:
+            p.error(f"{args.body} does not offer {missing}; it offers {', '.join(figure['senses'])}")
+        print(json.dumps(sense_figure(args.body, senses, args.steps, args.reps, args.seed)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
