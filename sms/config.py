@@ -77,7 +77,7 @@ class ActorConfig:
     target_entropy_group: Optional[float] = None  # None: -K (one nat per group action dimension)
     target_entropy_unit: Optional[float] = None  # None: -N
     refinement_max: float = 0.5  # largest refinement amplitude A a stage schedule may reach
-    init_excitation: Optional[float] = 0.1  # median excitation of the untrained policy (None: 0.5)
+    init_excitation: Optional[float] = None  # median excitation of the untrained policy (None: about 0, rest)
 
 
 @dataclasses.dataclass

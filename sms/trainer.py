@@ -133,10 +133,11 @@ class WarmupPolicy(torch.nn.Module):
         if self.random_frames <= 0:
             return self.agent.actor(td)
         from sms.modules import GROUP_ACTION_KEY, UNIT_ACTION_KEY
+        from sms.modules.actor import GROUP_HIGH, GROUP_LOW
 
         shape = td.batch_size
         self.random_frames -= max(1, shape.numel())
-        td.set(GROUP_ACTION_KEY, torch.rand(*shape, self.n_groups))
+        td.set(GROUP_ACTION_KEY, GROUP_LOW + (GROUP_HIGH - GROUP_LOW) * torch.rand(*shape, self.n_groups))
         td.set(UNIT_ACTION_KEY, torch.rand(*shape, self.n_units) * 2 - 1)
         return self.agent.refinement(td)
 

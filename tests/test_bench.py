@@ -27,10 +27,11 @@ def test_env_overhead_prints_its_figures(capsys):
     o = figs["env_step_overhead"]
     assert (o["body"], o["task"], o["n_units"], o["substeps"]) == ("myoarm_r", "reach", 63, 10)
     assert "muscle_force" in o["senses"] and not any(s.startswith("vision") for s in o["senses"])
-    for key in ("raw_ms", "physics_ms", "composer_ms", "torchrl_ms", "physics_over_raw", "composer_over_physics",
-                "torchrl_over_composer", "torchrl_over_raw", "torchrl_over_raw_min"):
+    for key in ("raw_ms", "physics_ms", "composer_ms", "bridge_ms", "torchrl_ms", "physics_over_raw",
+                "composer_over_physics", "bridge_over_composer", "torchrl_over_bridge", "torchrl_over_raw",
+                "torchrl_over_raw_min"):
         assert o[key] > 0, key
-    # the four layers simulate the very same trajectory: the comparison is like for like
+    # the five layers simulate the very same trajectory: the comparison is like for like
     assert o["max_trajectory_gap"] == 0.0
     assert o["blocks_with_episode_end"] == 0
     prof = figs["env_step_profile"]

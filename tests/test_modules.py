@@ -128,7 +128,7 @@ def test_actions_lie_in_their_ranges():
     agent = agent_for(amplitude=0.5)
     td = agent.actor(obs_spec().rand((256,)))
     g, w, e = td[GROUP_ACTION_KEY], td[UNIT_ACTION_KEY], td[EXCITATION_KEY]
-    assert g.min() >= 0 and g.max() <= 1
+    assert g.min() >= -1 and g.max() <= 1 and g.min() < 0  # the negative half is clipped to rest
     assert w.min() >= -1 and w.max() <= 1
     assert e.min() >= 0 and e.max() <= 1
     torch.testing.assert_close(e, agent.refinement.refine(g, w))
@@ -202,7 +202,9 @@ def test_amplitude_is_a_buffer_shared_with_the_loss_and_copies():
 def test_flat_case_excitation_is_the_group_action():
     agent = agent_for(k=N, amplitude=0.0)
     td = agent.actor(obs_spec().rand((B,)))
-    torch.testing.assert_close(td[EXCITATION_KEY], td[GROUP_ACTION_KEY], rtol=0, atol=0)
+    # flat SAC: the action is the excitation, clipped to [0, 1] as the env would clip it
+    torch.testing.assert_close(td[EXCITATION_KEY], td[GROUP_ACTION_KEY].clamp(0, 1), rtol=0, atol=0)
+    assert (td[EXCITATION_KEY] == 0).any()
 
 
 def _grads(params):
@@ -368,7 +370,7 @@ def test_priority_is_written():
     assert data["td_error"].shape == (B,)
 
 
-def test_initial_excitation_prior_sets_the_median_of_the_untrained_policy():
+def test_untrained_policy_rests_and_the_prior_sets_its_median_excitation():
     from tensordict import TensorDict
     from torchrl.data import Composite, Unbounded
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -378,13 +380,16 @@ def test_initial_excitation_prior_sets_the_median_of_the_untrained_policy():
     spec = Composite(observation=Composite(joint_pos=Unbounded(shape=(12,))))
     td = TensorDict({("observation", "joint_pos"): torch.randn(512, 12)}, batch_size=[512])
     medians = {}
-    for prior in (None, 0.1):
+    for prior in (None, 0.2):
         torch.manual_seed(0)
         agent = make_agent(spec, 20, torch.arange(20) // 2, AgentConfig(init_excitation=prior, trunk_size=32))
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            medians[prior] = agent.actor(td.clone())["action", "excitation"].median().item()
-    assert abs(medians[None] - 0.5) < 0.1
-    assert 0.05 < medians[0.1] < 0.2
+            out = agent.actor(td.clone())
+        medians[prior] = out["action", "excitation"].median().item()
+        if prior is None:
+            assert out["action", "group"].min() < 0  # group actions span [-1, 1]; the clip makes rest
+    assert medians[None] < 0.05  # the centre of the action space is rest, not co-contraction
+    assert 0.1 < medians[0.2] < 0.3
     with pytest.raises(ValueError, match="init_excitation"):
         make_agent(spec, 20, torch.arange(20) // 2, AgentConfig(init_excitation=1.5))
 

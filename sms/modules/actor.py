@@ -2,7 +2,7 @@
 
 ``HierarchicalActorNet`` encodes each sense, runs a shared trunk and two heads:
 
-* the group action network: loc/scale of K tanh-normal group actions in [0, 1];
+* the group action network: loc/scale of K tanh-normal group actions in [-1, 1];
 * the unit action network: loc/scale of N tanh-normal adjustment weights in [-1, 1].
 
 ``make_probabilistic_actor`` wraps it in a TorchRL ``ProbabilisticActor`` whose
@@ -14,6 +14,14 @@ excitation::
 
 with ``g`` the unit -> group index and ``A`` the refinement amplitude (a buffer,
 set from the stage schedule with :meth:`ActionRefinement.set_amplitude`).
+
+Group actions live in [-1, 1], and the clip maps the negative half to zero
+excitation.  Resting muscles are silent, so the centre of the action space — where
+a tanh-normal policy puts its mass and where SAC's entropy bonus pulls it (the
+squashing Jacobian makes actions near a bound expensive in entropy) — must be
+rest, not 50 % co-contraction of every muscle.  With [0, 1] group actions, SAC
+on the reach task kept every muscle near 0.5 activation and never learned to hold
+still (measured: mean squared activation stayed at 0.3 for 10,000 frames).
 """
 from __future__ import annotations
 
@@ -31,7 +39,7 @@ from sms.modules.encoders import EncoderConfig, MultiEncoder, NestedKey, mlp
 GROUP_ACTION_KEY = ("action", "group")
 UNIT_ACTION_KEY = ("action", "unit")
 EXCITATION_KEY = ("action", "excitation")
-GROUP_LOW, GROUP_HIGH = 0.0, 1.0
+GROUP_LOW, GROUP_HIGH = -1.0, 1.0  # clip(., 0, 1) in the refinement: the negative half is rest
 UNIT_LOW, UNIT_HIGH = -1.0, 1.0
 
 

@@ -52,7 +52,7 @@ class AgentConfig:
     target_entropy_group: float | None = None  # target entropy of the group head (None: -K)
     target_entropy_unit: float | None = None  # target entropy of the unit head (None: -N)
     refinement_max: float = 0.5  # cap on the amplitude A a stage schedule sets (0: flat SAC)
-    init_excitation: float | None = None  # initial median group action (None: 0.5, the middle of [0, 1])
+    init_excitation: float | None = None  # initial median excitation (None: untouched bias, about 0 = rest)
     tau: float = 0.005  # Polyak factor of the target critics
     gamma: float = 0.99  # discount
     num_qvalue_nets: int = 2  # twin critics
@@ -134,15 +134,15 @@ class Agent:
 def set_initial_excitation(net: HierarchicalActorNet, n_groups: int, excitation: float) -> None:
     """Bias the group head so that the initial policy's median excitation is ``excitation``.
 
-    Resting muscles are nearly silent; a policy that starts at the middle of [0, 1]
-    co-contracts every muscle at 50 % and throws the body around.  The group action
-    is ``(tanh(u) + 1) / 2`` with ``u ~ N(loc, scale)``, so ``loc = atanh(2e - 1)``.
+    The group action is ``tanh(u)`` in [-1, 1] with ``u ~ N(loc, scale)`` and the
+    excitation its clip to [0, 1], so ``loc = atanh(e)``.  Without this the median
+    is already about 0 (rest); a small positive ``e`` gives a tonic drive.
     """
-    if not 0.0 < excitation < 1.0:
-        raise ValueError(f"init_excitation must lie in (0, 1), got {excitation}")
+    if not 0.0 <= excitation < 1.0:
+        raise ValueError(f"init_excitation must lie in [0, 1), got {excitation}")
     last = [m for m in net.group_head.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
-        last.bias[:n_groups] = float(torch.atanh(torch.tensor(2.0 * excitation - 1.0)))
+        last.bias[:n_groups] = float(torch.atanh(torch.tensor(excitation)))
 
 
 def spec_entries(spec: Composite | None, root: str) -> dict[tuple, torch.Size]:

@@ -8,4 +8,4 @@ init_alpha: 0.1              # initial entropy temperature
 target_entropy_group: null   # null: -N
 target_entropy_unit: null    # unused
 refinement_max: 0.0          # no refinement
-init_excitation: 0.1           # median excitation of the untrained policy (null: 0.5, the middle of [0, 1])
+init_excitation: null          # median excitation of the untrained policy (null: about 0, rest)

@@ -9,4 +9,4 @@ init_alpha: 0.1              # initial entropy temperature of each head
 target_entropy_group: null   # null: -K
 target_entropy_unit: null    # null: -N
 refinement_max: 0.5          # largest refinement amplitude A a stage schedule may reach
-init_excitation: 0.1           # median excitation of the untrained policy (null: 0.5, the middle of [0, 1])
+init_excitation: null          # median excitation of the untrained policy (null: about 0, rest)
