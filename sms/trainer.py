@@ -91,6 +91,7 @@ def make_agent(cfg: TrainConfig, env, grouping):
         target_entropy_unit=a.target_entropy_unit,
         refinement_max=0.0 if flat else a.refinement_max,
         init_excitation=a.init_excitation,
+        group_activation=a.group_activation,
         gamma=cfg.optim.gamma,
         tau=1.0 - cfg.optim.target_update_polyak,
     )

@@ -408,3 +408,17 @@ def test_symlog_input_transform_tames_kilonewton_forces_and_keeps_small_signals(
     assert isinstance(enc[1], Symlog) and isinstance(raw[1], torch.nn.Identity)
     with pytest.raises(ValueError, match="valid choices: symlog, none"):
         ENCODERS.get("mlp")(torch.Size([5]), EncoderConfig(input_transform="zscore"), torch.nn.ReLU)
+
+
+def test_sigmoid_group_activation_is_myosuites_normalisation_and_validated():
+    from sms.modules import ActionRefinement
+
+    g = torch.tensor([[-1.0, 0.0, 0.5, 1.0]])
+    ref = ActionRefinement(torch.arange(4), activation="sigmoid")
+    e = ref.refine(g, torch.zeros(1, 4))
+    torch.testing.assert_close(e, 1.0 / (1.0 + torch.exp(-5.0 * (g - 0.5))))
+    assert e[0, 0] < 0.001 and abs(e[0, 2].item() - 0.5) < 1e-6 and e[0, 3] > 0.9
+    clip = ActionRefinement(torch.arange(4), activation="clip").refine(g, torch.zeros(1, 4))
+    torch.testing.assert_close(clip, g.clamp(0, 1))
+    with pytest.raises(ValueError, match="valid choices: clip, sigmoid"):
+        ActionRefinement(torch.arange(4), activation="relu")

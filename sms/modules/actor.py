@@ -107,6 +107,16 @@ def make_probabilistic_actor(net: HierarchicalActorNet, in_keys: Sequence[Nested
     )
 
 
+def _sigmoid_level(a: torch.Tensor) -> torch.Tensor:
+    # MyoSuite's action normalisation, 1 / (1 + exp(-5 (a - 0.5))): smooth, a = 0 gives 7.6 %
+    return torch.sigmoid(5.0 * (a - 0.5))
+
+
+#: how a group action in [-1, 1] becomes the group's excitation level before refinement:
+#: ``clip`` (identity; the final clip maps the negative half to rest) or ``sigmoid`` (smooth, no dead zone)
+GROUP_ACTIVATIONS = {"clip": lambda a: a, "sigmoid": _sigmoid_level}
+
+
 class ActionRefinement(TensorDictModuleBase):
     """``excitation_i = clip(a_G[g(i)] * (1 + A * w_i), 0, 1)``, batched, with no loop over units.
 
@@ -117,8 +127,13 @@ class ActionRefinement(TensorDictModuleBase):
 
     def __init__(self, group_index: torch.Tensor, amplitude: float = 0.0, *,
                  group_key: NestedKey = GROUP_ACTION_KEY, unit_key: NestedKey = UNIT_ACTION_KEY,
-                 out_key: NestedKey = EXCITATION_KEY):
+                 out_key: NestedKey = EXCITATION_KEY, activation: str = "clip"):
         super().__init__()
+        if activation not in GROUP_ACTIVATIONS:
+            raise ValueError(f"unknown group activation {activation!r}; valid choices: "
+                             f"{', '.join(GROUP_ACTIVATIONS)}")
+        self.activation = activation
+        self._level = GROUP_ACTIVATIONS[activation]
         group_index = torch.as_tensor(group_index)
         if group_index.ndim != 1 or group_index.dtype != torch.long:
             raise ValueError("group_index must be a 1-D LongTensor (unit -> group)")
@@ -142,7 +157,7 @@ class ActionRefinement(TensorDictModuleBase):
         self.amplitude.fill_(amplitude)
 
     def refine(self, group_action: torch.Tensor, unit_weight: torch.Tensor) -> torch.Tensor:
-        unit_group = group_action.index_select(-1, self.group_index)
+        unit_group = self._level(group_action).index_select(-1, self.group_index)
         return (unit_group * (1.0 + self.amplitude * unit_weight)).clamp(0.0, 1.0)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

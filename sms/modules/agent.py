@@ -53,6 +53,7 @@ class AgentConfig:
     target_entropy_unit: float | None = None  # target entropy of the unit head (None: -N)
     refinement_max: float = 0.5  # cap on the amplitude A a stage schedule sets (0: flat SAC)
     init_excitation: float | None = None  # initial median excitation (None: untouched bias, about 0 = rest)
+    group_activation: str = "clip"  # group action -> excitation level: clip (identity) or sigmoid (MyoSuite's)
     tau: float = 0.005  # Polyak factor of the target critics
     gamma: float = 0.99  # discount
     num_qvalue_nets: int = 2  # twin critics
@@ -219,7 +220,7 @@ def make_agent(observation_spec: Composite, n_units: int, group_index: torch.Ten
     if cfg.init_excitation is not None:
         set_initial_excitation(net, n_groups, cfg.init_excitation)
     prob_actor = make_probabilistic_actor(net, actor_keys, n_groups, n_units)
-    refinement = ActionRefinement(group_index)
+    refinement = ActionRefinement(group_index, activation=cfg.group_activation)
     qvalues = [
         make_qvalue(critic_keys, [available[k] for k in critic_keys], n_units, hidden=cfg.critic_hidden,
                     encoders=cfg.encoders, default_encoder=cfg.default_encoder, activation=activation)
