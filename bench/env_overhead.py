@@ -3,14 +3,16 @@
     python -m bench.env_overhead [--body myoarm_r|myolegs|myofullbody|sms_human] [--steps 200] [--reps 5]
                                  [--senses a,b | --no-senses] [--profile 0]
 
-One control step (20 ms, 10 physics substeps) of three layers over the same compiled
+One control step (20 ms, 10 physics substeps) of five layers over the same compiled
 model, from the same state, with the same random excitations:
 
 * ``raw``: ``data.ctrl[:] = a; mujoco.mj_step(model, data, 10)`` on a copy of the env's ``MjData``;
 * ``physics``: ``physics.set_control(a)`` and 10 times ``physics.step()`` (dm_control's wrapper:
   ``mj_step2`` + ``mj_step1`` per substep, inside its invalid-state check), as composer does;
 * ``composer``: ``composer.Environment.step(a)`` (task hooks, fault checks, observation updater);
-* ``torchrl``: ``ComposerEnv.step_and_maybe_reset(td)``, what a collector calls per frame.
+* ``bridge``: ``ComposerEnv._step(td)`` (the composer step plus the conversion to a tensordict);
+* ``torchrl``: ``ComposerEnv.step_and_maybe_reset(td)``, what a collector calls per frame
+  (``EnvBase.step``'s checks and ``step_mdp`` on top of the bridge).
 
 Every non-vision sense the body offers is on.  ``myoarm_r`` runs the ``reach`` task;
 the other bodies a passive task (:class:`sms.demo.PassiveTask`).  Layers run in
@@ -19,8 +21,13 @@ repetitions of ms per control step, ratios are the median of the per-repetition
 ratios (``*_min`` fields: the same from the fastest repetition of each layer).
 Target: ``torchrl / raw <= 1.05``.
 
-Then each sense alone against no sense at all (the torchrl layer), in the same
-interleaved way: ``extra_ms`` is the median of the per-repetition differences.
+Then each sense alone (and all of them) against no sense at all, in the same
+interleaved way, two ways: ``step`` (the torchrl layer: the difference drowns in the
+physics' own spread) and ``observe`` (the observation path of a control step alone,
+without physics: composer's observation updater, 10 updates and the read-out, plus
+the bridge's conversion to a tensordict).  ``*_extra_ms`` is the median of the
+per-repetition differences to ``none`` (for ``reach``, ``none`` keeps the task's
+``target`` observable).
 ``--profile N`` adds cProfile's view of the torchrl layer: self time per package and
 the N functions of most self time (cProfile inflates Python calls, so the split
 is an upper bound of the Python overhead).
@@ -163,7 +170,7 @@ class StateSnapshot:
 
 
 class Layers:
-    """The raw / physics / composer / torchrl step loops over one env, each from the same snapshot."""
+    """The raw / physics / composer / bridge / torchrl step loops over one env, each from the same snapshot."""
 
     def __init__(self, env, steps: int, seed: int = 0):
         import copy
@@ -223,6 +230,17 @@ class Layers:
         self._finish("composer")
         return dt
 
+    def bridge(self) -> float:
+        self.snapshot.restore(self.model, self.data)
+        td, key, step = self._td, self._action_key, self.env._step
+        t0 = time.perf_counter()
+        for a in self.torch_actions:
+            td.set(key, a)
+            step(td)
+        dt = time.perf_counter() - t0
+        self._finish("bridge")
+        return dt
+
     def torchrl(self, profiler=None) -> float:
         """The TorchRL layer (``profiler``: a ``cProfile.Profile`` to run over the timed loop only)."""
         self.snapshot.restore(self.model, self.data)
@@ -239,6 +257,18 @@ class Layers:
         self._td = td
         self._finish("torchrl")
         return dt
+
+    def observe(self) -> float:
+        """The observation path of ``steps`` control steps, without physics: composer's updater
+        (schedule, one update per substep, read-out) and the bridge's conversion to a tensordict."""
+        updater, convert = self.cenv._observation_updater, self.env._observation_td
+        t0 = time.perf_counter()
+        for _ in range(self.steps):
+            updater.prepare_for_next_control_step()
+            for _ in range(SUBSTEPS):
+                updater.update()
+            convert(updater.get_observation(), False)
+        return time.perf_counter() - t0
 
     def _finish(self, layer: str) -> None:
         """Keep the final state; count a block whose episode ended (a reset puts the clock back)."""
@@ -261,7 +291,7 @@ def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[di
     env = build_env(body, non_vision_senses(), seed)
     layers = Layers(env, steps, seed)
     times = interleaved({"raw": layers.raw, "physics": layers.physics, "composer": layers.composer,
-                         "torchrl": layers.torchrl}, reps)
+                         "bridge": layers.bridge, "torchrl": layers.torchrl}, reps)
     t = {k: ms(v, steps) for k, v in times.items()}
     figure = {
         "figure": "env_step_overhead",
@@ -276,12 +306,14 @@ def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[di
         "raw_ms": round(median(t["raw"]), 4),
         "physics_ms": round(median(t["physics"]), 4),
         "composer_ms": round(median(t["composer"]), 4),
+        "bridge_ms": round(median(t["bridge"]), 4),
         "torchrl_ms": round(median(t["torchrl"]), 4),
         "raw_ms_min": round(min(t["raw"]), 4),
         "torchrl_ms_min": round(min(t["torchrl"]), 4),
         "physics_over_raw": round(paired_ratio(t["physics"], t["raw"]), 3),
         "composer_over_physics": round(paired_ratio(t["composer"], t["physics"]), 3),
-        "torchrl_over_composer": round(paired_ratio(t["torchrl"], t["composer"]), 3),
+        "bridge_over_composer": round(paired_ratio(t["bridge"], t["composer"]), 3),
+        "torchrl_over_bridge": round(paired_ratio(t["torchrl"], t["bridge"]), 3),
         "torchrl_over_raw": round(paired_ratio(t["torchrl"], t["raw"]), 3),
         "torchrl_over_raw_min": round(min(t["torchrl"]) / min(t["raw"]), 3),
         "target_torchrl_over_raw": 1.05,
@@ -292,28 +324,35 @@ def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[di
 
 
 def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: int = 0) -> dict:
-    configs = {"none": []} | {s: [s] for s in senses}
+    configs = {"none": [], **{s: [s] for s in senses}, "all": list(senses)}
     layers = {name: Layers(build_env(body, on, seed), steps, seed) for name, on in configs.items()}
-    times = interleaved({name: lay.torchrl for name, lay in layers.items()}, reps)
+    blocks = {}
+    for name, lay in layers.items():
+        blocks[("step", name)] = lay.torchrl
+        blocks[("observe", name)] = lay.observe
+    times = interleaved(blocks, reps)
     t = {k: ms(v, steps) for k, v in times.items()}
-    per_sense = {
-        s: {
-            "dim": int(layers[s].env.observation_spec["observation", s].shape.numel()),
-            "ms": round(median(t[s]), 4),
-            "extra_ms": round(median([a - b for a, b in zip(t[s], t["none"], strict=True)]), 4),
-        }
-        for s in senses
-    }
+
+    def extra(kind: str, name: str) -> float:
+        return round(median([a - b for a, b in zip(t[kind, name], t[kind, "none"], strict=True)]), 4)
+
+    def row(name: str) -> dict:
+        return {"step_ms": round(median(t["step", name]), 4), "step_extra_ms": extra("step", name),
+                "observe_ms": round(median(t["observe", name]), 4), "observe_extra_ms": extra("observe", name)}
+
+    per_sense = {s: {"dim": int(layers[s].env.observation_spec["observation", s].shape.numel()), **row(s)}
+                 for s in senses}
     for lay in layers.values():
         lay.env.close()
     return {
         "figure": "sense_cost",
         "body": body,
-        "layer": "torchrl",
         "steps": steps,
         "reps": reps,
-        "stat": "median over interleaved repetitions; extra_ms: median of per-repetition (sense - none)",
-        "none_ms": round(median(t["none"]), 4),
+        "stat": ("median over interleaved repetitions; *_extra_ms: median of per-repetition (config - none); "
+                 "step: torchrl layer, observe: observation path alone (no physics)"),
+        "none": row("none"),
+        "all": row("all"),
         "senses": per_sense,
     }
 

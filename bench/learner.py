@@ -17,11 +17,12 @@ are laid out like ``reach`` (joint angles and velocities of ``--joints`` joints,
 four muscle senses of N units, a 3-d target).  Configurations run in interleaved
 repetitions (the order rotates); figures are medians over repetitions of ms per
 update, ratios the median of per-repetition ratios (``*_min``: fastest repetition).
-Target: ``hier / flat <= 1.05``.  ``--profile N`` adds cProfile's view of one block of
-``hier_a05`` and ``flat`` updates (self time per package, top N functions, and the N
-functions whose self time differs most between the two).
+Target: ``hier / flat <= 1.05``.  ``--profile N`` adds where the time goes: the phases of
+an update (loss forward, backward, optimiser steps, target update; interleaved as
+above, the first repetition a warm-up) and the N functions that ``hier_a05`` calls more
+often than ``flat`` (cProfile's exact counts), ranked by the profiled time of the extra calls.
 
-One JSON line per figure: ``learner_update`` and, with ``--profile``, ``learner_profile``.
+One JSON line per figure: ``learner_update`` and, with ``--profile``, ``learner_phases``.
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ from bench.env_overhead import interleaved, median, paired_ratio
 
 JOINT_SENSES = ("joint_pos", "joint_vel")
 MUSCLE_SENSES = ("muscle_length", "muscle_velocity", "muscle_force", "muscle_activation")
+PHASES = ("forward", "backward", "optimizers", "target_update")  # of one update, as Agent.update does it
 
 
 def observation_spec(n_units: int, n_joints: int):
@@ -78,6 +80,32 @@ class Learner:
         self.optimizers = agent.optimizers()
         self.n_params = sum(p.numel() for opt in self.optimizers.values()
                             for g in opt.param_groups for p in g["params"])
+
+        self.phases: list[dict[str, float]] = []  # seconds per phase, one entry per phase_block
+
+    def phase_block(self) -> float:
+        """``updates`` updates as :meth:`Agent.update` does them (no clipping), timing each phase."""
+        loss, optimizers, updater = self.agent.loss, self.optimizers.values(), self.agent.target_updater
+        acc = dict.fromkeys(PHASES, 0.0)
+        for _ in range(self.updates):
+            batch = self.batch.clone()
+            t0 = time.perf_counter()
+            losses = loss(batch)
+            t1 = time.perf_counter()
+            total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+            for opt in optimizers:
+                opt.zero_grad(set_to_none=True)
+            total.backward()
+            t2 = time.perf_counter()
+            for opt in optimizers:
+                opt.step()
+            t3 = time.perf_counter()
+            updater.step()
+            t4 = time.perf_counter()
+            for ph, dt in zip(PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                acc[ph] += dt
+        self.phases.append(acc)
+        return sum(acc.values())
 
     def block(self) -> float:
         """Seconds of ``updates`` updates (the batch copy made outside the clock, as a sampler would)."""
@@ -147,45 +175,46 @@ def update_figure(learners: dict, args) -> dict:
     }
 
 
-def profile_figure(learners: dict, names: Sequence[str], top: int) -> dict:
+def phase_figure(learners: dict, reps: int, top: int) -> dict:
+    """Where an update's time goes: its phases per configuration, and what ``hier_a05`` calls more than ``flat``."""
+    times = interleaved({name: lrn.phase_block for name, lrn in learners.items()}, reps)
+    del times  # the per-phase split is kept by each learner
+    out = {
+        "figure": "learner_phases",
+        "updates": next(iter(learners.values())).updates,
+        "reps": reps,
+        "stat": "median over interleaved repetitions of ms per update in each phase",
+        "ms": {name: {ph: round(median([1e3 * r[ph] / lrn.updates for r in lrn.phases[1:]]), 3) for ph in PHASES}
+               for name, lrn in learners.items()},
+    }
+    hier, flat = (_calls_per_update(learners[name]) for name in ("hier_a05", "flat"))
+    extra = []
+    for f, (calls, cum) in hier.items():
+        d = calls - flat.get(f, (0.0, 0.0))[0]
+        if d > 0:
+            extra.append((d * cum / calls, d, f))
+    extra.sort(reverse=True)
+    out["extra_calls_hier_a05_vs_flat"] = {
+        "stat": "calls per update that hier_a05 makes beyond flat, ranked by their profiled cumulative ms",
+        "top": [{"function": f, "extra_calls": round(d, 1), "est_ms": round(1e3 * est, 3)} for est, d, f in extra[:top]],
+    }
+    return out
+
+
+def _calls_per_update(learner: "Learner") -> dict[str, tuple[float, float]]:
+    """cProfile of one update: function -> (calls, cumulative seconds); the counts are exact."""
     import cProfile
     import pstats
 
-    from bench.env_overhead import _package, _short
+    from bench.env_overhead import _short
 
-    out = {"figure": "learner_profile", "updates": None, "configs": {}}
-    self_ms: dict[str, dict[str, float]] = {}
-    for name in names:
-        lrn = learners[name]
-        profiler = cProfile.Profile()
-        profiler.enable()
-        lrn.block()
-        profiler.disable()
-        stats = pstats.Stats(profiler).stats
-        n = lrn.updates
-        by_package: dict[str, float] = {}
-        rows = []
-        for (file, line, fn), (_, calls, tottime, cumtime, _) in stats.items():
-            pkg = _package(file, fn)
-            by_package[pkg] = by_package.get(pkg, 0.0) + tottime
-            rows.append((tottime, calls, cumtime, f"{_short(file)}:{line}({fn})"))
-        rows.sort(reverse=True)
-        self_ms[name] = {f: 1e3 * tt / n for tt, _, _, f in rows}
-        out["updates"] = n
-        out["configs"][name] = {
-            "profiled_ms_per_update": round(1e3 * sum(v[2] for v in stats.values()) / n, 3),
-            "self_ms_per_update_by_package": {k: round(1e3 * v / n, 3)
-                                              for k, v in sorted(by_package.items(), key=lambda kv: -kv[1])},
-            "top_self_time": [{"function": f, "calls_per_update": round(c / n, 1),
-                               "self_ms": round(1e3 * tt / n, 3), "cum_ms": round(1e3 * cum / n, 3)}
-                              for tt, c, cum, f in rows[:top]],
-        }
-    first, second = names[0], names[1]
-    diff = {f: self_ms[first].get(f, 0.0) - self_ms[second].get(f, 0.0) for f in {*self_ms[first], *self_ms[second]}}
-    out[f"largest_self_ms_{first}_minus_{second}"] = [
-        {"function": f, "ms": round(d, 3)} for f, d in sorted(diff.items(), key=lambda kv: -abs(kv[1]))[:top]
-    ]
-    return out
+    updates, learner.updates = learner.updates, 1
+    profiler = cProfile.Profile()
+    profiler.enable()
+    learner.block()
+    profiler.disable()
+    learner.updates = updates
+    return {f"{_short(file)}:{line}({fn})": (float(v[1]), v[3]) for (file, line, fn), v in pstats.Stats(profiler).stats.items()}
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -199,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", type=int, default=0, metavar="N",
-                   help="also profile hier_a05 and flat and list the N functions of most self time")
+                   help="also time the phases of an update and list N functions hier_a05 calls more than flat")
     args = p.parse_args(argv)
 
     import torch
@@ -208,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     learners = build_learners(args.units, args.groups, args.joints, args.batch, args.updates, args.seed)
     print(json.dumps(update_figure(learners, args)), flush=True)
     if args.profile:
-        print(json.dumps(profile_figure(learners, ["hier_a05", "flat"], args.profile)), flush=True)
+        print(json.dumps(phase_figure(learners, args.reps, args.profile)), flush=True)
 
 
 if __name__ == "__main__":

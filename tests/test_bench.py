@@ -38,7 +38,8 @@ def test_env_overhead_prints_its_figures(capsys):
     assert len(prof["top_self_time"]) == 3 and "mujoco (native)" in prof["self_ms_per_step_by_package"]
     s = figs["sense_cost"]
     assert set(s["senses"]) == {"joint_pos"} and s["senses"]["joint_pos"]["dim"] == 38
-    assert s["none_ms"] > 0 and s["senses"]["joint_pos"]["ms"] > 0
+    for row in (s["none"], s["all"], s["senses"]["joint_pos"]):
+        assert row["step_ms"] > 0 and row["observe_ms"] > 0
 
 
 def test_env_overhead_passive_body_has_only_the_senses_asked_for():
@@ -61,12 +62,15 @@ def test_learner_prints_its_figure_and_every_config_updates(capsys):
 
     figs = figures(capsys, learner.main, ["--units", "6", "--groups", "3", "--joints", "4", "--batch", "8",
                                           "--updates", "1", "--reps", "1", "--profile", "2"])
-    assert set(figs) == {"learner_update", "learner_profile"}
+    assert set(figs) == {"learner_update", "learner_phases"}
     u = figs["learner_update"]
     assert set(u["ms"]) == {"hier_a0", "hier_a05", "flat", "torchrl_sac"}
     for key in ("hier_a0_over_flat", "hier_a05_over_flat", "flat_over_torchrl_sac", "hier_a0_over_flat_min"):
         assert u[key] > 0, key
-    assert set(figs["learner_profile"]["configs"]) == {"hier_a05", "flat"}
+    phases = figs["learner_phases"]
+    assert set(phases["ms"]) == set(u["ms"])
+    assert all(set(v) == {"forward", "backward", "optimizers", "target_update"} for v in phases["ms"].values())
+    assert phases["extra_calls_hier_a05_vs_flat"]["top"]  # the unit head is sampled only at A > 0
 
     learners = learner.build_learners(6, 3, 4, batch=8, updates=1)
     for name, lrn in learners.items():
@@ -90,7 +94,7 @@ def test_scaling_prints_its_figures(capsys):
     from bench import scaling
 
     figs = figures(capsys, scaling.main, ["--steps", "3", "--reps", "1", "--bodies", "myoarm_r",
-                                          "--physics-steps", "1"])
+                                          "--physics-steps", "1", "--no-diagnostic"])
     assert set(figs) == {"env_throughput", "physics_vs_units"}
     t = figs["env_throughput"]
     for key in ("single_steps_per_s", "parallel2_steps_per_s", "parallel2_over_single"):
