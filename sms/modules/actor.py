@@ -112,9 +112,14 @@ def _sigmoid_level(a: torch.Tensor) -> torch.Tensor:
     return torch.sigmoid(5.0 * (a - 0.5))
 
 
+def _identity_level(a: torch.Tensor) -> torch.Tensor:
+    return a
+
+
 #: how a group action in [-1, 1] becomes the group's excitation level before refinement:
-#: ``clip`` (identity; the final clip maps the negative half to rest) or ``sigmoid`` (smooth, no dead zone)
-GROUP_ACTIVATIONS = {"clip": lambda a: a, "sigmoid": _sigmoid_level}
+#: ``clip`` (identity; the final clip maps the negative half to rest) or ``sigmoid`` (smooth, no dead zone).
+#: Module-level functions, not lambdas: the policy is pickled into collector workers.
+GROUP_ACTIVATIONS = {"clip": _identity_level, "sigmoid": _sigmoid_level}
 
 
 class ActionRefinement(TensorDictModuleBase):
