@@ -4,7 +4,8 @@
 
 Prints one JSON line: frames, updates, wall time, training success over the last 50
 episodes, the deterministic policy's success over 50 fresh episodes (target: >= 0.8),
-and the path of the learning curve PNG. Extra ``key=value`` arguments are Hydra overrides.
+the same for a policy that holds still (zero excitation: the floor to beat), and the path
+of the learning curve PNG. Extra ``key=value`` arguments are Hydra overrides.
 """
 from __future__ import annotations
 
@@ -49,6 +50,10 @@ def main() -> None:
     wall = time.perf_counter() - t0
     env = make_env_factory(typed, curriculum.stage(1), seed=typed.seed + 12345)()
     result = evaluate(trainer.agent.actor, env, episodes=args.episodes)
+    # the reference a learner must beat: holding still (zero excitation) on the same targets
+    env.set_seed(typed.seed + 12345)
+    zero = evaluate(lambda td: td.set(("action", "excitation"), torch.zeros(env.n_units)), env,
+                    episodes=args.episodes)
     env.close()
     print(json.dumps({
         "figure": "reach_learning_stage1",
@@ -60,6 +65,8 @@ def main() -> None:
         "eval_success": result["success"],
         "eval_return": result["return"],
         "eval_episodes": args.episodes,
+        "zero_excitation_success": zero["success"],
+        "zero_excitation_return": zero["return"],
         "target_success": 0.8,
         "learning_curve": str(out / "learning_curve.png"),
         "threads": torch.get_num_threads(),
