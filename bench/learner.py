@@ -147,10 +147,10 @@ def build_learners(n_units: int, n_groups: int, n_joints: int, batch: int, updat
 
 
 def update_figure(learners: dict, args) -> dict:
-    times = interleaved({name: lrn.block for name, lrn in learners.items()}, args.reps)
-    t = {k: [1e3 * s / args.updates for s in v] for k, v in times.items()}
     import torch
 
+    times = interleaved({name: lrn.block for name, lrn in learners.items()}, args.reps)
+    t = {k: [1e3 * s / args.updates for s in v] for k, v in times.items()}
     return {
         "figure": "learner_update",
         "units": args.units,
@@ -177,8 +177,7 @@ def update_figure(learners: dict, args) -> dict:
 
 def phase_figure(learners: dict, reps: int, top: int) -> dict:
     """Where an update's time goes: its phases per configuration, and what ``hier_a05`` calls more than ``flat``."""
-    times = interleaved({name: lrn.phase_block for name, lrn in learners.items()}, reps)
-    del times  # the per-phase split is kept by each learner
+    interleaved({name: lrn.phase_block for name, lrn in learners.items()}, reps)  # each keeps its phase split
     out = {
         "figure": "learner_phases",
         "updates": next(iter(learners.values())).updates,
