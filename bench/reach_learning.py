@@ -29,6 +29,7 @@ def main() -> None:
 
     import torch
     from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
 
     from sms.config import register_configs, to_typed
     from sms.curricula import Curriculum
@@ -43,6 +44,8 @@ def main() -> None:
         cfg = compose("config", overrides=["+task=reach", f"run_dir={out}", "logger.progress_bar=false",
                                            f"collector.max_seconds={args.minutes * 60}", *args.overrides])
     typed = to_typed(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # so `python -m sms.evaluate run_dir=...` works
     curriculum = Curriculum.from_dict(dict(task=typed.curriculum.task, stages=typed.curriculum.stages))
     t0 = time.perf_counter()
     trainer = Trainer(typed, curriculum, out, stage=1)

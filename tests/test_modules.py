@@ -422,3 +422,20 @@ def test_sigmoid_group_activation_is_myosuites_normalisation_and_validated():
     torch.testing.assert_close(clip, g.clamp(0, 1))
     with pytest.raises(ValueError, match="valid choices: clip, sigmoid"):
         ActionRefinement(torch.arange(4), activation="relu")
+
+
+@pytest.mark.parametrize("activation", ["clip", "sigmoid"])
+def test_loss_asks_the_critic_about_the_excitation_the_policy_applies(activation):
+    """Regression: with A = 0 the loss once fed raw group actions (negative ones too) to the critic."""
+    from sms.modules import ActionRefinement
+
+    ref = ActionRefinement(torch.tensor([0, 0, 1]), activation=activation)
+    g = torch.tensor([[-0.7, 0.9], [0.3, -1.0]])
+    torch.testing.assert_close(ref.refine_groups(g), ref.refine(g, torch.zeros(2, 3)))
+    agent = agent_for(amplitude=0.0)
+    agent.refinement._level = ActionRefinement(agent.refinement.group_index, activation=activation)._level
+    td = agent.actor(obs_spec().rand((64,)))
+    exc, _, _ = agent.loss._draw(td, with_unit=False)
+    assert exc.min() >= 0 and exc.max() <= 1
+    if activation == "clip":
+        assert (exc == 0).any()  # negative group actions are rest, not negative excitation

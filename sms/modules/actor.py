@@ -161,6 +161,10 @@ class ActionRefinement(TensorDictModuleBase):
             raise ValueError(f"refinement amplitude must be >= 0, got {amplitude}")
         self.amplitude.fill_(amplitude)
 
+    def refine_groups(self, group_action: torch.Tensor) -> torch.Tensor:
+        """The excitation with ``A = 0`` (the unit head has no effect): ``clip(level(a_G)[g], 0, 1)``."""
+        return self._level(group_action).index_select(-1, self.group_index).clamp(0.0, 1.0)
+
     def refine(self, group_action: torch.Tensor, unit_weight: torch.Tensor) -> torch.Tensor:
         unit_group = self._level(group_action).index_select(-1, self.group_index)
         return (unit_group * (1.0 + self.amplitude * unit_weight)).clamp(0.0, 1.0)

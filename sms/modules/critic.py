@@ -27,9 +27,14 @@ class QNet(nn.Module):
         super().__init__()
         self.encoder = MultiEncoder(keys, shapes, encoders, default_encoder, activation)
         self.head = mlp(self.encoder.out_features + n_units, hidden, 1, activation)
+        #: optional parameter-free map applied to the action input (the flat reference sets the
+        #: policy's action -> excitation map here, so a plain SACLoss asks about applied excitations)
+        self.action_transform = None
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         *entries, excitation = inputs
+        if self.action_transform is not None:
+            excitation = self.action_transform(excitation)
         return self.head(torch.cat([self.encoder(*entries), excitation], dim=-1))
 
 

@@ -150,7 +150,9 @@ class HierarchicalSACLoss(SACLoss):
 
         The group head is always drawn first, so with K = N the random stream is
         consumed exactly as by a flat SAC actor.  Without ``with_unit`` the unit
-        head is not drawn and the excitation is ``a_G[g]``.
+        head is not drawn and the excitation is ``clip(level(a_G)[g], 0, 1)`` — the
+        same map the policy's refinement applies, so the critics are always asked
+        about excitations the env could have received.
         """
         with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
             self.actor_network, preserve_module_state=False
@@ -162,7 +164,7 @@ class HierarchicalSACLoss(SACLoss):
             excitation = self.refinement.refine(group, unit)
         else:
             lp_unit = None
-            excitation = group.index_select(-1, self.refinement.group_index)
+            excitation = self.refinement.refine_groups(group)  # same map as the policy applies
         return excitation, lp_group, lp_unit
 
     # ---- losses -----------------------------------------------------------------------

@@ -32,8 +32,19 @@ class FlatActorNet(nn.Module):
         return self.param_extractor(self.group_head(self.trunk(self.encoder(*entries))))
 
 
+def _applied_excitation_critic(qvalue_network, refinement):
+    """A copy of the critic that first maps the flat action to the excitation the env receives."""
+    critic = copy.deepcopy(qvalue_network)
+    critic.module.action_transform = refinement.refine_groups
+    return critic
+
+
 def flat_sac_reference(agent) -> tuple[SACLoss, SoftUpdate]:
-    """Plain ``SACLoss`` (and its ``SoftUpdate``) equal to ``agent`` with ``A = 0``; requires K = N, g = identity."""
+    """Plain ``SACLoss`` (and its ``SoftUpdate``) equal to ``agent`` with ``A = 0``; requires K = N, g = identity.
+
+    Its actor samples the flat action in [-1, 1]; its critics see that action through the
+    policy's action -> excitation map (``clip`` by default), as the agent's critics do.
+    """
     refinement = agent.refinement
     n = refinement.n_units
     if not torch.equal(refinement.group_index, torch.arange(n, device=refinement.group_index.device)):
@@ -48,7 +59,8 @@ def flat_sac_reference(agent) -> tuple[SACLoss, SoftUpdate]:
     )
     loss = agent.loss
     ref = SACLoss(
-        actor, [copy.deepcopy(loss.qvalue_network) for _ in range(loss.num_qvalue_nets)], num_qvalue_nets=loss.num_qvalue_nets,
+        actor, [_applied_excitation_critic(loss.qvalue_network, refinement) for _ in range(loss.num_qvalue_nets)],
+        num_qvalue_nets=loss.num_qvalue_nets,
         loss_function=loss.loss_function, alpha_init=float(loss.alpha_init),
     )
     ref.make_value_estimator(gamma=float(loss.value_estimator.gamma))
