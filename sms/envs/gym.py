@@ -15,6 +15,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from sms.envs.tasks.base import step_outcome
+
 #: gymnasium id -> sms task name
 GYM_IDS = {"sms/Reach-v0": "reach"}
 
@@ -70,16 +72,11 @@ class SMSGymEnv(gymnasium.Env):
     def step(self, action):
         ts = self._env.step(np.asarray(action, dtype=np.float64))
         obs, state = self._split(ts.observation)
-        fault = self._task.fault
-        if fault is None and ts.last() and ts.discount == 0.0 and not self._task.failed:
-            fault = "physics_error"
-        terminated = bool(ts.last() and ts.discount == 0.0 and fault is None)
-        truncated = bool(ts.last() and not terminated)
-        reward = 0.0 if fault is not None or ts.reward is None else float(ts.reward)
+        fault, reward, terminated, truncated, success = step_outcome(self._task, ts, self._env.physics)
         info = {
             "state": state,
             "reward_terms": dict(self._task.last_terms),
-            "success": 0.0 if fault else float(self._task.success(self._env.physics)),
+            "success": success,
             "fault": fault,
         }
         return obs, reward, terminated, truncated, info

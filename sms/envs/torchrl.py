@@ -29,7 +29,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
-from sms.envs.tasks.base import FAULT_WARNINGS
+from sms.envs.tasks.base import FAULT_WARNINGS, step_outcome
 
 #: fault reasons, in the order of their ``("info", "fault")`` codes (code = index + 1)
 FAULTS: tuple[str, ...] = tuple(FAULT_WARNINGS) + ("non_finite_state", "physics_error")
@@ -162,17 +162,10 @@ class ComposerEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION_KEY).detach().cpu().numpy().astype(np.float64)
         ts = self._env.step(action)
-        fault = self._task.fault
-        if fault is None and ts.last() and ts.discount == 0.0 and not self._task.failed:
-            fault = "physics_error"  # composer caught a PhysicsError: the state diverged
-        reward = 0.0 if (fault is not None or ts.reward is None) else float(ts.reward)
+        fault, reward, terminated, truncated, success = step_outcome(self._task, ts, self._env.physics)
         if fault is not None:
             self.fault_counts[fault] += 1
-            self._task.last_terms = dict.fromkeys(self._task.reward_terms, 0.0)
         out = self._observation_td(ts.observation, fault=fault is not None)
-        terminated = bool(ts.last() and ts.discount == 0.0 and fault is None)
-        truncated = bool(ts.last() and not terminated)
-        success = 0.0 if fault is not None else float(self._task.success(self._env.physics))
         out.set("reward", torch.tensor([reward], dtype=torch.float32, device=self.device))
         out.set("terminated", torch.tensor([terminated], device=self.device))
         out.set("truncated", torch.tensor([truncated], device=self.device))

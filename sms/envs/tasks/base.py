@@ -15,7 +15,7 @@ never let a non-finite value out: observations are sanitised by the bridge.
 from __future__ import annotations
 
 import collections
-from typing import Callable, Mapping
+from typing import Callable, Mapping, NamedTuple
 
 import mujoco
 import numpy as np
@@ -146,6 +146,33 @@ class SMSTask(composer.Task):
     def success(self, physics) -> float:
         """Task success in [0, 1] at the current step (for evaluation and advancement)."""
         return 0.0
+
+
+class StepOutcome(NamedTuple):
+    fault: str | None  # reason, or None
+    reward: float  # 0 on a fault
+    terminated: bool  # task failure (discount 0, no fault)
+    truncated: bool  # time limit or fault
+    success: float  # 0 on a fault
+
+
+def step_outcome(task: SMSTask, timestep, physics) -> StepOutcome:
+    """How one composer step ends, the same for every bridge (TorchRL, gymnasium).
+
+    A LAST step with discount 0 that the task did not call a failure is composer's
+    caught ``PhysicsError``: a fault, so the episode is truncated, not terminated.
+    On a fault the reward terms are zeroed, as the reward is.
+    """
+    fault = task.fault
+    last = timestep.last()
+    if fault is None and last and timestep.discount == 0.0 and not task.failed:
+        fault = "physics_error"
+    if fault is not None:
+        task.last_terms = dict.fromkeys(task.reward_terms, 0.0)
+        return StepOutcome(fault, 0.0, False, True, 0.0)
+    terminated = bool(last and timestep.discount == 0.0)
+    reward = 0.0 if timestep.reward is None else float(timestep.reward)
+    return StepOutcome(None, reward, terminated, bool(last and not terminated), float(task.success(physics)))
 
 
 def detect_fault(physics) -> str | None:
