@@ -12,7 +12,9 @@ this module writes the :class:`~torchrl.envs.EnvBase` itself:
 * ``terminated`` is a task failure (discount 0), ``truncated`` a time limit or a
   simulation fault; faults are counted per reason (``env.fault_counts``) and
   reported as ``("info", "fault")`` (0 = none, else ``1 + FAULTS.index(reason)``);
-* seeding goes through composer's random state; the MJCF is compiled once.
+* seeding goes through composer's random state; the MJCF is compiled once;
+* :meth:`ComposerEnv.get_state` / :meth:`ComposerEnv.set_state` snapshot and restore
+  an episode in the middle (physics, task, observation buffers, random state).
 
 :class:`EnvFactory` is a small picklable description of an environment (task,
 stage, body, seed, overrides) so that ``ParallelEnv`` workers and multiprocess
@@ -20,6 +22,7 @@ collectors can rebuild it.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 from typing import Any, Mapping
 
@@ -29,10 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
-from sms.envs.tasks.base import FAULT_WARNINGS, step_outcome
-
-#: fault reasons, in the order of their ``("info", "fault")`` codes (code = index + 1)
-FAULTS: tuple[str, ...] = tuple(FAULT_WARNINGS) + ("non_finite_state", "physics_error")
+from sms.envs.tasks.base import FAULTS, step_outcome  # FAULTS: the reasons, code = index + 1
 
 ACTION_KEY = ("action", "excitation")
 
@@ -191,6 +191,13 @@ class ComposerEnv(EnvBase):
                      "fault": torch.tensor([code], dtype=torch.int64)},
         })
 
+    def get_state(self) -> dict:
+        """A snapshot of the episode in progress; :meth:`set_state` returns to it (see :func:`capture_state`)."""
+        return capture_state(self._env)
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        restore_state(self._env, state)
+
     def _set_seed(self, seed: int | None) -> None:
         # composer draws every random choice from this RandomState: reseed it in place.
         self._env.random_state.seed(seed)
@@ -201,6 +208,66 @@ class ComposerEnv(EnvBase):
         except Exception:  # noqa: BLE001 - closing twice or a freed physics is harmless
             pass
         super().close(raise_if_closed=raise_if_closed)
+
+
+_PLAIN = (int, float, bool, str, bytes, type(None), np.generic)
+
+
+def _is_data(value) -> bool:
+    """Numbers, strings, arrays and containers of them: episode data, copied by a snapshot."""
+    if isinstance(value, (_PLAIN, np.ndarray)):
+        return True
+    if isinstance(value, (list, tuple, set)):
+        return all(map(_is_data, value))
+    if isinstance(value, dict):
+        return all(_is_data(k) and _is_data(v) for k, v in value.items())
+    return False
+
+
+def _task_state(task) -> dict[str, Any]:
+    # Data (arrays, numbers, dicts of them) is copied; any other object (an MJCF element, a reference, a
+    # frame) is kept by identity: tasks replace such objects during an episode, they never mutate them.
+    return {k: copy.deepcopy(v) if _is_data(v) else v for k, v in vars(task).items() if k != "fault_counts"}
+
+
+def capture_state(env) -> dict[str, Any]:
+    """Everything that decides how an episode of composer ``env`` continues, for :func:`restore_state`.
+
+    The MuJoCo integration state (``mj_getState(mjSTATE_INTEGRATION)``: time, qpos,
+    qvel, act, warm start, ctrl, mocap, ...), the task's own state (reference phase,
+    targets, failure flags; its fault counters excepted), composer's observation
+    buffers (delays, update schedules) and step counter, and the random state that
+    draws noise, resets and targets.
+    """
+    import mujoco
+
+    updater = env._observation_updater
+    sig = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+    return {
+        "physics": env.physics.get_state(sig=sig),
+        "task": _task_state(env.task),
+        "observations": copy.deepcopy((updater._step_counter,
+                                       [(o.buffer, o.update_schedule, o.update_interval, o.delay)
+                                        for o in updater._enabled_list])),
+        "random_state": env.random_state.get_state(),
+        "reset_next_step": env._reset_next_step,
+    }
+
+
+def restore_state(env, state: Mapping[str, Any]) -> None:
+    """Return composer ``env`` to a :func:`capture_state` snapshot (the snapshot can be restored again)."""
+    import mujoco
+
+    env.physics.set_state(state["physics"], sig=int(mujoco.mjtState.mjSTATE_INTEGRATION))
+    env.physics.forward()  # derived quantities (positions, sensors) of the restored state
+    vars(env.task).update({k: copy.deepcopy(v) if _is_data(v) else v for k, v in state["task"].items()})
+    updater = env._observation_updater
+    counter, buffers = copy.deepcopy(state["observations"])
+    updater._step_counter = counter
+    for o, (buffer, schedule, interval, delay) in zip(updater._enabled_list, buffers, strict=True):
+        o.buffer, o.update_schedule, o.update_interval, o.delay = buffer, schedule, interval, delay
+    env.random_state.set_state(state["random_state"])
+    env._reset_next_step = state["reset_next_step"]
 
 
 def make_env(

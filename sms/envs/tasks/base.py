@@ -8,9 +8,11 @@ buffer shared across curriculum stages can recompute the reward with the weights
 of the current stage at sampling time.
 
 Faults of the simulation (a MuJoCo warning such as bad ``qacc``, a
-:class:`~dm_control.rl.control.PhysicsError`, or a non-finite state) end the
-episode as *truncated* (discount 1, not a failure), are counted per reason, and
-never let a non-finite value out: observations are sanitised by the bridge.
+:class:`~dm_control.rl.control.PhysicsError`, a non-finite state, or a NaN/±inf
+in the excitation) end the episode as *truncated* (discount 1, not a failure)
+with reward 0, are counted per reason (:data:`FAULTS`), and never let a
+non-finite value out: observations are sanitised by the bridge.  A finite
+excitation outside [0, 1] is clipped and is not a fault.
 """
 from __future__ import annotations
 
@@ -32,6 +34,9 @@ FAULT_WARNINGS = {
     "contact_full": mujoco.mjtWarning.mjWARN_CONTACTFULL,
     "constraint_full": mujoco.mjtWarning.mjWARN_CNSTRFULL,
 }
+
+#: every fault reason, in the order of the TorchRL bridge's ``("info", "fault")`` codes (code = index + 1)
+FAULTS: tuple[str, ...] = tuple(FAULT_WARNINGS) + ("non_finite_state", "physics_error", "non_finite_action")
 
 
 class SMSTask(composer.Task):
@@ -64,6 +69,7 @@ class SMSTask(composer.Task):
         walker.set_control_substeps(self.physics_steps_per_control_step)
         self.last_terms: dict[str, float] = dict.fromkeys(self.reward_terms, 0.0)
         self.fault: str | None = None
+        self._bad_action = False
         self.fault_counts: collections.Counter[str] = collections.Counter()
         self._failed = False
 
@@ -106,16 +112,22 @@ class SMSTask(composer.Task):
     # ------------------------------------------------------------------ steps
     def initialize_episode(self, physics, random_state):
         self.fault = None
+        self._bad_action = False
         self._failed = False
         self.last_terms = dict.fromkeys(self.reward_terms, 0.0)
 
     def before_step(self, physics, action, random_state):
-        # Excitations are neural drive in [0, 1]; NaN/inf never reach MuJoCo.
-        action = np.nan_to_num(np.asarray(action, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+        # Excitations are neural drive in [0, 1]: finite values outside are clipped (not a fault).  A NaN or
+        # +/-inf is the fault "non_finite_action": it never reaches MuJoCo (NaN, -inf -> 0, +inf -> 1 for this
+        # last step) and the episode ends truncated with reward 0.
+        action = np.asarray(action, dtype=np.float64)
+        self._bad_action = not np.isfinite(action).all()
+        if self._bad_action:
+            action = np.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0)
         physics.set_control(np.clip(action, 0.0, 1.0))
 
     def after_step(self, physics, random_state):
-        self.fault = detect_fault(physics)
+        self.fault = "non_finite_action" if self._bad_action else detect_fault(physics)
         if self.fault is not None:
             self.fault_counts[self.fault] += 1
             return
