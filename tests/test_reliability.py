@@ -82,19 +82,21 @@ def _set(attr, value):
     return inject
 
 
-# (name, excitation or None for random, state injection or None, a fault is certain)
+# (name, excitation or None for random, state injection or None, the fault it certainly is: a reason,
+# "any" (some reason), None (maybe none) or "none" (certainly none: a finite excitation outside [0, 1] is clipped))
 INJECTIONS = [
-    ("excitation_nan", float("nan"), None, False),
-    ("excitation_+inf", float("inf"), None, False),
-    ("excitation_-inf", -float("inf"), None, False),
-    ("excitation_above_range", 7.0, None, False),
-    ("excitation_below_range", -3.0, None, False),
-    ("excitation_mixed", "mixed", None, False),
-    ("joint_limits_50rad_s", None, lambda p: _limit_state(p, 50.0), False),
-    ("joint_limits_1e4rad_s", None, lambda p: _limit_state(p, 1e4), False),
-    ("qvel_1e12", None, _set("qvel", 1e12), True),
-    ("qpos_nan", None, _set("qpos", np.nan), True),
-    ("activation_inf", None, _set("act", np.inf), True),
+    ("excitation_nan", float("nan"), None, "non_finite_action"),
+    ("excitation_+inf", float("inf"), None, "non_finite_action"),
+    ("excitation_-inf", -float("inf"), None, "non_finite_action"),
+    ("excitation_above_range", 7.0, None, "none"),
+    ("excitation_below_range", -3.0, None, "none"),
+    ("excitation_mixed", "mixed", None, "non_finite_action"),
+    ("excitation_one_nan", "one_nan", None, "non_finite_action"),
+    ("joint_limits_50rad_s", None, lambda p: _limit_state(p, 50.0), None),
+    ("joint_limits_1e4rad_s", None, lambda p: _limit_state(p, 1e4), None),
+    ("qvel_1e12", None, _set("qvel", 1e12), "any"),
+    ("qpos_nan", None, _set("qpos", np.nan), "any"),
+    ("activation_inf", None, _set("act", np.inf), "any"),
 ]
 
 
@@ -141,11 +143,16 @@ def test_fault_injection_every_task_zero_crashes_every_fault_counted_nothing_non
         _check_observation_hygiene(task, env)
         td = env.reset()
         before = sum(env.fault_counts.values())
-        for name, exc, inject, certain in INJECTIONS:
+        before_action = env.fault_counts["non_finite_action"]
+        certain = 0
+        for name, exc, inject, expected in INJECTIONS:
             if exc is None:
                 action = torch.rand(n)
             elif exc == "mixed":
                 action = torch.tensor([np.nan, np.inf, -np.inf, 2.0, -1.0, 0.5] * (n // 6 + 1))[:n]
+            elif exc == "one_nan":
+                action = torch.rand(n)
+                action[n // 2] = np.nan
             else:
                 action = torch.full((n,), exc)
             if inject is not None:
@@ -155,17 +162,23 @@ def test_fault_injection_every_task_zero_crashes_every_fault_counted_nothing_non
             nxt = out["next"]
             code = int(nxt["info", "fault"].item())
             faults_seen += code > 0
-            if certain:
+            if expected == "none":
+                assert code == 0, f"{task}: {name} (clipped) was a fault: {FAULTS[code - 1]}"
+            elif expected is not None:
                 assert code > 0, f"{task}: {name} was not detected"
-                assert nxt["truncated"].item() and not nxt["terminated"].item(), (task, name)
+                assert expected == "any" or FAULTS[code - 1] == expected, (task, name, FAULTS[code - 1])
+                assert nxt["truncated"].item() and nxt["done"].item() and not nxt["terminated"].item(), (task, name)
                 assert nxt["reward"].item() == 0.0
+                assert all((v == 0).all() for v in nxt["reward_terms"].values()), (task, name)
+                certain += 1
             assert _finite(nxt), f"{task}: non-finite value after {name}"
             # what the trainer stores: the step with the policy's (clipped) excitation
             transition = out.select(*(k for k in ("observation", "state", "next") if k in out.keys())).clone()
             stored.append(transition.set(ACTION_KEY, action.nan_to_num(0.0, 1.0, 0.0).clamp(0, 1)))
             td = env.reset() if nxt["done"].item() else nxt
             assert np.isfinite(env.physics.data.qpos).all() and np.isfinite(env.physics.data.qvel).all()
-        assert sum(env.fault_counts.values()) - before == faults_seen >= 3
+        assert sum(env.fault_counts.values()) - before == faults_seen >= certain == 8
+        assert env.fault_counts["non_finite_action"] - before_action == 5
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=len(stored))
         buffer.extend(torch.stack(stored))
         assert _finite(buffer.storage.get(slice(0, len(buffer))))
@@ -199,32 +212,36 @@ TRAIN_TINY = [
 
 def test_training_with_injected_faults_never_crashes_counts_each_and_stores_no_nan(tmp_path, monkeypatch):
     """Every 7th control step the state diverges (qvel 1e12) and every 5th the excitation is NaN:
-    the run finishes, the trainer counts each fault, the buffer and the losses stay finite."""
-    injected = {"steps": 0, "faults": 0}
+    the run finishes, the trainer counts each fault (a NaN excitation first: it is the cause), the buffer
+    and the losses stay finite."""
+    injected = {"steps": 0, "faults": 0, "nan": 0}
     original = SMSTask.before_step
 
     def before_step(self, physics, action, random_state):
         injected["steps"] += 1
         if injected["steps"] % 5 == 0:
             action = np.full_like(action, np.nan)
+            injected["nan"] += 1
         original(self, physics, action, random_state)
         if injected["steps"] % 7 == 0:
             physics.data.qvel[:] = 1e12
-            injected["faults"] += 1
+        injected["faults"] += injected["steps"] % 5 == 0 or injected["steps"] % 7 == 0
 
     tr = _trainer(tmp_path / "run", TRAIN_TINY + ["checkpoint.interval=1000",
                                                   "curriculum.stages.0.advance.frames=140"], stage=1)
     monkeypatch.setattr(SMSTask, "before_step", before_step)
     tr.run()
     assert tr.frames == 140 and tr.updates > 0
-    assert injected["faults"] == 140 // 7
+    assert injected["faults"] == 140 // 5 + 140 // 7 - 140 // 35 == 44
     assert sum(tr.fault_counts.values()) == injected["faults"]
-    assert tr.fault_counts["bad_qvel"] + tr.fault_counts["physics_error"] == injected["faults"]
+    assert tr.fault_counts["non_finite_action"] == injected["nan"] == 28
+    assert tr.fault_counts["bad_qvel"] + tr.fault_counts["physics_error"] == 140 // 7 - 140 // 35
     assert _finite(tr.buffer.storage.get(slice(0, len(tr.buffer))))
     losses = [r[k] for r in tr.history for k in r if k.startswith("loss_")]
     assert losses and all(np.isfinite(losses))
     logged = {k for r in tr.history for k in r}
     assert {f"faults/{f}" for f in FAULTS} <= logged
+    assert tr.history[-1]["faults/non_finite_action"] == 28.0
 
 
 # ============================================================= checkpoints
