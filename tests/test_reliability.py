@@ -652,3 +652,73 @@ def test_config_check_without_run_dir(capsys, tmp_path, monkeypatch):
     quiet = ["hydra/job_logging=none", "hydra/hydra_logging=none"]
     line = _rejected(["+task=reach", "grouping.file=missing.yaml", *SMALL_NETS, *quiet], capsys, tmp_path)
     assert "No such file" in line and not (tmp_path / "runs").exists()
+
+
+# delayed, noisy and sub-sampled senses: the snapshot must hold composer's observation buffers and the RNG
+SNAPSHOT_SENSES = {"joint_pos": {"delay": 2, "noise_std": 0.01}, "muscle_force": {"update_interval": 3}}
+
+
+def _steps(env, td, actions):
+    outs = []
+    for a in actions:
+        td = td.clone().set(ACTION_KEY, a)
+        nxt = env.step(td)["next"]
+        outs.append(nxt.clone())
+        td = env.reset() if nxt["done"].item() else nxt
+    return outs, td
+
+
+def _same(xs, ys) -> bool:
+    return len(xs) == len(ys) and all((x == y).all() for x, y in zip(xs, ys))
+
+
+@pytest.mark.parametrize("task,body", [("reach", "myoarm_r"), ("walk", "myolegs")])
+def test_save_restore_mid_episode_continues_identically_and_same_seed_same_trajectory(task, body):
+    """N steps, ``get_state``, M steps (across an episode end and a reset), ``set_state``, the same M
+    actions again: the same observations, rewards, reward terms and ends, bit for bit; the snapshot
+    restores twice.  A fresh env of the same seed repeats the whole N + M trajectory."""
+    from sms.curricula import load_curriculum
+
+    stage = len(load_curriculum(task))  # (walk's last stage: the reference moves)
+    kwargs = dict(stage=stage, body=body, seed=7, time_limit=0.4, senses=SNAPSHOT_SENSES)
+    env, twin = make_env(task, **kwargs), make_env(task, **kwargs)
+    gen = torch.Generator().manual_seed(1)
+    first = [torch.rand(env.n_units, generator=gen) for _ in range(13)]
+    then = [torch.rand(env.n_units, generator=gen) for _ in range(25)]
+    try:
+        head, td = _steps(env, env.reset(), first)
+        assert not td["done"].item() and env.physics.data.time > 0  # mid-episode
+        snapshot = env.get_state()
+        tail, _ = _steps(env, td, then)
+        assert any(o["done"].item() for o in tail)  # the window holds an episode end and a reset
+        for _ in range(2):
+            env.set_state(snapshot)
+            again, _ = _steps(env, td, then)
+            assert _same(tail, again)
+        # without the snapshot the same actions continue elsewhere (the test can tell)
+        other, _ = _steps(env, td, then)
+        assert not _same(tail, other)
+        twin_head, twin_td = _steps(twin, twin.reset(), first)
+        twin_tail, _ = _steps(twin, twin_td, then)
+        assert _same(head + tail, twin_head + twin_tail)
+    finally:
+        env.close()
+        twin.close()
+
+
+def test_gymnasium_adapter_counts_a_nan_excitation_as_a_fault():
+    import sms.envs.gym
+
+    env = sms.envs.gym.SMSGymEnv("reach")
+    try:
+        env.reset(seed=0)
+        action = env.action_space.sample()
+        action[3] = np.nan
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert info["fault"] == "non_finite_action" and truncated and not terminated and reward == 0.0
+        assert all(np.isfinite(v).all() for v in obs.values())
+        env.reset()
+        obs, reward, terminated, truncated, info = env.step(np.full(env.action_space.shape, 5.0))
+        assert info["fault"] is None  # (a finite excitation above 1 is clipped)
+    finally:
+        env.close()
