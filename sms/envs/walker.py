@@ -53,6 +53,9 @@ _REF_FRAMES = {  # MuJoCo sensor reference type -> (position, orientation) field
 }
 
 
+_DATA_PREFIX = {"site": "site_", "xbody": "", "body": "", "geom": "geom_", "camera": "cam_"}  # MjData field prefix
+
+
 @dataclass(frozen=True)
 class WorldFrameSensor:
     """A frame sensor of the world body seen from a frame of the walker, computed by the walker.
@@ -87,6 +90,20 @@ class WorldFrameSensor:
             pos_field, mat_field = _REF_FRAMES[self.reftype]
             bound = physics.bind(self.ref)
             pos, mat = np.asarray(getattr(bound, pos_field)), np.asarray(getattr(bound, mat_field)).reshape(3, 3)
+        return self._in_frame(pos, mat)
+
+    def reader(self, physics):
+        """A callable ``() -> read(physics)`` that indexes ``physics.data`` directly (no binding per read)."""
+        if self.ref is None:
+            value = self.read(physics)
+            return value.copy
+        pos_field, mat_field = _REF_FRAMES[self.reftype]
+        prefix = _DATA_PREFIX[self.reftype]
+        pos_array, mat_array = getattr(physics.data, prefix + pos_field), getattr(physics.data, prefix + mat_field)
+        i = int(physics.bind(self.ref).element_id)
+        return lambda: self._in_frame(pos_array[i], mat_array[i].reshape(3, 3))
+
+    def _in_frame(self, pos: np.ndarray, mat: np.ndarray) -> np.ndarray:
         if self.type == "framepos":
             return mat.T @ (np.zeros(3) - pos)
         if self.type == "framequat":

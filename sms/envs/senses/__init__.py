@@ -128,10 +128,10 @@ def image_noise(value, std: float, random_state: np.random.RandomState) -> np.nd
 
 def _features(attribute: str, elements_of: Callable[[Any], Any]):
     def build(walker):
-        from dm_control.composer.observation import observable
+        from sms.envs.senses.indexing import DataFeature
 
         elements = list(elements_of(walker))
-        return observable.MJCFFeature(attribute, elements) if elements else None
+        return DataFeature(attribute, elements) if elements else None
 
     return build
 
@@ -156,14 +156,14 @@ for _side in ("left", "right"):
         Sense("vision", _eye_camera(_side), f"RGB image from the camera in the {_side} eye", image_noise),
     )
 def _vestibular(walker):
-    from dm_control.composer.observation import observable
+    from sms.envs.senses.indexing import DataFeature, SensorReadings
 
     sensors = list(walker.vestibular_sensors)
     if not sensors:
         return None
     if all(hasattr(s, "tag") for s in sensors):  # all MuJoCo sensors: read sensordata directly
-        return observable.MJCFFeature("sensordata", sensors)
-    return observable.Generic(lambda physics: walker.read_sensors(physics, sensors))
+        return DataFeature("sensordata", sensors)
+    return SensorReadings(walker, sensors)
 
 
 SENSES.register(
