@@ -8,8 +8,11 @@ reference instead of a trained policy (see :mod:`sms.evaluation.replay`).
 Loads the latest checkpoint of a run directory, runs the deterministic policy
 (the mode of each head) for ``episodes`` episodes of the task at the given
 curriculum stage and prints one JSON object: success rate, mean return and
-episode length, and the mean of every reward term.  ``video=PATH`` also writes
-an MP4 (or GIF) of the first episodes rendered by the project.
+episode length, and the mean of every reward term.  It writes, in the run
+directory, ``metrics.json``, ``episodes.png`` (every reward term over the
+episodes and each episode's return: :mod:`sms.evaluation.episodes`) and
+``episode.mp4``, a video of the first episodes rendered by the project
+(``video=PATH`` puts it elsewhere, as MP4 or GIF; ``video=none`` renders none).
 """
 from __future__ import annotations
 
@@ -26,9 +29,11 @@ from sms.registry import cli_error
 
 @torch.no_grad()
 def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames: list | None = None,
-             render_episodes: int = 0, out_dir: Path | None = None) -> dict[str, Any]:
+             render_episodes: int = 0, out_dir: Path | None = None, traces: list | None = None) -> dict[str, Any]:
     """Run ``actor`` on ``env`` (a single :class:`~sms.envs.torchrl.ComposerEnv`) for ``episodes``.
 
+    ``traces``, if given, receives one ``{"terms": {term: [value at each step]}, "return": float,
+    "success": float}`` per episode.
     A task with ``evaluation_record(physics)`` and ``evaluation_metrics(records, out_dir)``
     (e.g. ``walk``: gait measures and figures) adds its own metrics under ``task_metrics``.
     """
@@ -42,6 +47,7 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
             td = env.reset()
             ret, n = 0.0, 0
             records.append([])
+            trace: dict[str, list[float]] = {k: [] for k in env.task.reward_terms}
             while True:
                 td = actor(td)
                 td = env.step(td)
@@ -51,7 +57,9 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
                 if hook:
                     records[-1].append(env.task.evaluation_record(env.physics))
                 for k in env.task.reward_terms:
-                    terms[k] = terms.get(k, 0.0) + float(nxt["reward_terms", k])
+                    value = float(nxt["reward_terms", k])
+                    terms[k] = terms.get(k, 0.0) + value
+                    trace[k].append(value)
                 if frames is not None and ep < render_episodes:
                     frames.append(env.physics.render(height=240, width=320, camera_id=-1))
                 if bool(nxt["done"]):
@@ -60,6 +68,8 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
                 td = nxt
             returns.append(ret)
             lengths.append(n)
+            if traces is not None:
+                traces.append({"terms": trace, "return": ret, "success": successes[-1]})
     steps = max(1, sum(lengths))
     result = {
         "episodes": episodes,
@@ -151,11 +161,15 @@ def main(argv: list[str] | None = None) -> None:
         return
     run_dir = Path(args["run_dir"])
     _, agent, env = load_trained(run_dir, stage)
-    if "video" not in args and hasattr(env.task, "evaluation_metrics"):
-        args["video"] = str(run_dir / "episode.mp4")  # tasks with their own metrics get a video by default
-    frames: list | None = [] if "video" in args else None
+    args.setdefault("video", str(run_dir / "episode.mp4"))
+    frames: list | None = None if args["video"].lower() == "none" else []
+    traces: list = []
     result = evaluate(agent.actor, env, episodes=episodes, frames=frames, render_episodes=1 if
-                      hasattr(env.task, "evaluation_metrics") else 3, out_dir=run_dir)
+                      hasattr(env.task, "evaluation_metrics") else 3, out_dir=run_dir, traces=traces)
+    from sms.evaluation.episodes import episodes_figure
+
+    result["figure"] = episodes_figure(traces, env.task.control_timestep, run_dir / "episodes.png",
+                                       title=f"{run_dir.name}: {episodes} deterministic episodes")
     if frames:
         from sms.evaluation.video import write_video
 
