@@ -4,6 +4,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -273,3 +274,26 @@ def test_train_runs_every_stage_to_the_update_step(tmp_path):
     assert task_metrics["trials"] == 2 and task_metrics["max_tracking_error_cm"]["mean"] > 0
     assert (tmp_path / "run" / "bike_cycle.png").is_file()
     assert (tmp_path / "run" / "episode.mp4").stat().st_size > 1000
+    # the notebook shows the same measures from the run directory
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(Path(__file__).resolve().parent.parent / "notebooks" / "bike.ipynb", as_version=4)
+    params = {"SMS_RUN_DIR": str(tmp_path / "run"), "SMS_EPISODES": "2", "SMS_OUT": str(tmp_path / "nb"),
+              "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    old = {k: os.environ.get(k) for k in params}
+    os.environ.update(params)  # the kernel inherits the parameters
+    try:
+        NotebookClient(nb, timeout=600, kernel_name="python3").execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    nb_metrics = json.loads((tmp_path / "nb" / "bike_metrics.json").read_text())
+    assert nb_metrics["trials"] == 2 and nb_metrics["max_tracking_error_cm"]["mean"] > 0
+    assert "right_peak_crank_deg" in nb_metrics["pedal_force_n"]
+    for name in ("bike_deviation.png", "bike_cycle.png"):
+        assert (tmp_path / "nb" / name).stat().st_size > 500
+    assert (tmp_path / "nb" / "bike_episode.mp4").stat().st_size > 1000

@@ -52,7 +52,7 @@ def replay_reference(task: str = "walk", episodes: int = 1, stage: int | None = 
             if frames is not None and ep == 0:
                 frames.append(_render(env, t_task))
         records.append(rec)
-    result = {"policy": "reference", "task": task, "stage": stage, "episodes": episodes,
+    result = {"policy": "reference", "task": task, "stage": stage, "episodes": episodes, "control_timestep": dt,
               "reward_terms": {k: v / max(1, episodes * n_steps) for k, v in terms.items()},
               "task_metrics": t_task.evaluation_metrics(records, out_dir)}
     env.close()
