@@ -134,9 +134,10 @@ def test_reference_joint_ranges_match_the_literature(bike_env):
         assert lo <= ref.pedal_pitch.min() and ref.pedal_pitch.max() <= hi
 
 
-@pytest.mark.xfail(strict=True, reason="myo-sim's 0.40 m thigh and shank turn the 2 x 172.5 mm change of the "
+@pytest.mark.xfail(strict=True, reason="myo-sim's 0.41 m thigh and 0.40 m shank turn the 2 x 172.5 mm change of the "
                    "hip-to-pedal distance into ~88 deg of knee and ~52 deg of hip range (literature ~70-75, "
-                   "~40-45 with longer legs); see sms/envs/reference/pedalling.py")
+                   "~40-45 with longer legs); no fit inside the literature bands gets the knee below 79.5 deg: "
+                   "see sms/envs/reference/pedalling.py")
 def test_reference_knee_and_hip_ranges_match_the_literature(bike_env):
     r = bike_env.task.reference.ranges("r")
     assert 65.0 <= r["knee_range"] <= 80.0 and 35.0 <= r["hip_range"] <= 50.0, r

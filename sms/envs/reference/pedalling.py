@@ -21,7 +21,13 @@ range ~70-75 deg, hip ~40-45 deg, ankle ~20-30 deg (``DATA.md``).  On myo-sim's
 legs (thigh 0.40 m, shank 0.40 m) with a 172.5 mm crank the knee and hip ranges
 come out larger (about 88 and 52 deg): with the hip fixed, the hip-to-pedal
 distance changes by two crank lengths, which these shorter segments turn into
-more joint rotation.
+more joint rotation.  No bike fit inside the literature bands closes the gap on
+this body (measured with ``generate`` on ``sms_human``): crank 170 mm, knee 35 deg
+at bottom dead centre, ankle range 30 deg with any phase, seat-tube angle 72-80
+deg and pelvis pitch 20-45 deg give a knee range of 79.5-85 deg (hip 48-53); a
+pelvis rocking in obliquity by +-8 deg (hip dropping on the extended side) takes
+off only 3 deg more.  Reaching ~70-75 deg needs longer thigh and shank
+(a two-link estimate: ~0.44 m each, a rider about 10 % taller).
 
 Angles: the crank angle is 0 with the right pedal at top dead centre and grows
 forward; the left pedal is half a turn behind.  Coordinates are the bicycle
