@@ -84,7 +84,7 @@ def _upright(task: "Walk", physics) -> float:
 
 
 def _effort(task: "Walk", physics) -> float:
-    act = physics.bind(task.walker.actuators).act
+    act = task.views(physics).activations()
     return -float(np.mean(np.square(act)))
 
 
@@ -122,6 +122,8 @@ class Walk(SMSTask):
         if not self._upright_bodies:
             self._upright_bodies = [self._pelvis]
         self._t = 0.0
+        self._frame_memo = None  # (t, frame): the reference observable's next frame is after_step's frame
+        self._views = None  # _Views of the physics in use (index arrays into its MjData)
         self.current_frame = self._reference.frame(0.0)
         walker.observables.enable_senses(SENSES_ON)
         self._task_observables = {
@@ -175,13 +177,29 @@ class Walk(SMSTask):
         return np.array([np.sin(ph), np.cos(ph)])
 
     def _reference_obs(self, physics):
-        nxt = self._reference.frame(self._t + self.control_timestep * self.constraints["playback"])
+        nxt = self._frame(self._t + self.control_timestep * self.constraints["playback"])
         kp = self.keypoint_positions(physics)
         return (nxt.keypoints[self._kp_index] - kp).reshape(-1)
 
     # ----------------------------------------------------------- geometry
+    def _frame(self, t: float):
+        """``reference.frame(t)``, remembered for the last ``t`` (frames are never modified)."""
+        memo = self._frame_memo
+        if memo is not None and memo[0] == t:
+            return memo[1]
+        frame = self._reference.frame(t)
+        self._frame_memo = (t, frame)
+        return frame
+
+    def views(self, physics) -> "_Views":
+        """Index arrays of the task's sites, joints, bodies and muscles into ``physics``'s arrays."""
+        views = self._views
+        if views is None or views.data is not physics.data.ptr:
+            views = self._views = _Views(self, physics)
+        return views
+
     def keypoint_positions(self, physics) -> np.ndarray:
-        return np.array(physics.bind(self._kp_site_list).xpos, dtype=float).reshape(-1, 3)
+        return self.views(physics).keypoints()
 
     def reference_keypoints(self) -> np.ndarray:
         return self.current_frame.keypoints[self._kp_index]
@@ -194,7 +212,7 @@ class Walk(SMSTask):
         return float(np.mean(np.sqrt(self.keypoint_sq_errors(physics))))
 
     def joint_errors(self, physics) -> np.ndarray:
-        q = np.asarray(physics.bind(self._tracked_joints).qpos, dtype=float).reshape(-1)
+        q = self.views(physics).tracked_qpos()
         return q - self.current_frame.qpos[self._tracked_ref_idx]
 
     def pelvis_velocity(self, physics) -> np.ndarray:
@@ -202,12 +220,12 @@ class Walk(SMSTask):
         import mujoco
 
         vel = np.zeros(6)
-        bid = int(physics.bind(self._pelvis).element_id)
+        bid = self.views(physics).pelvis_id
         mujoco.mj_objectVelocity(physics.model.ptr, physics.data.ptr, mujoco.mjtObj.mjOBJ_BODY, bid, vel, 0)
         return vel[3:]
 
     def uprightness(self, physics) -> float:
-        mats = np.asarray(physics.bind(self._upright_bodies).xmat, dtype=float).reshape(-1, 3, 3)
+        mats = self.views(physics).upright_xmat().reshape(-1, 3, 3)
         ups = np.einsum("bij,bj->bi", mats, self._up_local)
         return float(np.mean(ups[:, 2]))
 
@@ -275,12 +293,12 @@ class Walk(SMSTask):
 
     def after_step(self, physics, random_state):
         self._t += self.control_timestep * self.constraints["playback"]
-        self.current_frame = self._reference.frame(self._t)
+        self.current_frame = self._frame(self._t)
         super().after_step(physics, random_state)
 
     # -------------------------------------------------------- termination
     def is_failure(self, physics) -> bool:
-        if float(physics.bind(self._pelvis).xpos[2]) < self.constraints["fall_height"]:
+        if self.views(physics).pelvis_height() < self.constraints["fall_height"]:
             return True
         return self.keypoint_error(physics) > self.constraints["max_keypoint_error"]
 
@@ -353,6 +371,56 @@ class Walk(SMSTask):
         from sms.evaluation.walk_report import walk_metrics
 
         return walk_metrics(self, episodes, out_dir)
+
+
+class _Views:
+    """What the reward terms and checks read each step, as index arrays into one physics' ``MjData``.
+
+    Reads the same numbers as ``physics.bind(elements).<attribute>`` (a binding re-synchronises a
+    wrapper array per read: 5-20 us each on ``sms_human``), after the same dirty check.
+    """
+
+    def __init__(self, task: "Walk", physics):
+        from sms.envs.senses.indexing import element_index
+
+        self.physics = physics
+        self.data = physics.data.ptr
+        d = physics.data
+
+        def view(elements, attribute):
+            field, index = element_index(physics, elements, attribute)
+            return getattr(d, field), index
+
+        self._site_xpos, self._kp_ids = view(task.keypoint_sites, "xpos")
+        self._qpos, self._tracked = view(task._tracked_joints, "qpos")
+        self._act, self._act_idx = view(task.walker.actuators, "act")
+        self._xmat, self._upright_ids = view(task._upright_bodies, "xmat")
+        self._xpos, pelvis = view([task.pelvis_body], "xpos")
+        self.pelvis_id = int(pelvis[0])
+
+    def _fresh(self) -> None:
+        if self.physics.is_dirty:
+            self.physics.forward()
+
+    def keypoints(self) -> np.ndarray:
+        self._fresh()
+        return self._site_xpos[self._kp_ids]
+
+    def tracked_qpos(self) -> np.ndarray:
+        self._fresh()
+        return self._qpos[self._tracked]
+
+    def activations(self) -> np.ndarray:
+        self._fresh()
+        return self._act[self._act_idx]
+
+    def upright_xmat(self) -> np.ndarray:
+        self._fresh()
+        return self._xmat[self._upright_ids]
+
+    def pelvis_height(self) -> float:
+        self._fresh()
+        return float(self._xpos[self.pelvis_id, 2])
 
 
 def _body_contact_force(physics, body) -> float:
