@@ -136,44 +136,51 @@ class ComposerEnv(EnvBase):
         )
 
     # ------------------------------------------------------------- stepping
-    def _observation_td(self, observation: Mapping[str, np.ndarray], fault: bool,
-                        extra: Mapping[str, Any] | None = None) -> TensorDict:
-        """One tensordict of the observations, the reward terms and ``extra`` entries.
+    def _observation_td(self, observation: Mapping[str, np.ndarray], fault: bool, reward: float | None = None,
+                        success: float = 0.0, code: int = 0,
+                        done: tuple[bool, bool] = (False, False)) -> TensorDict:
+        """The tensordict of one reset (``reward=None``) or step: observations, reward terms, reward, done flags, info.
 
-        The float observations are packed into one float32 array (sanitised once when
-        non-finite or on a fault), turned into one tensor and split into views, and the
-        tensordict is built in one call: key-by-key ``set`` cost ~3x more per step.
+        Every float (the observations, sanitised when non-finite or on a fault, then the reward
+        terms, the reward and ``success``) is packed into one float32 array, turned into one
+        tensor and split into views; the three done flags are one bool tensor split the same
+        way; and the tensordict is assembled without re-validating entries it built itself.
+        Key-by-key ``set`` cost ~3x more per step; one tensor per scalar and the validating
+        constructor another ~55 us a step on ``walk`` (see ``bench/env_overhead.py``).
         """
         if self._float_names is None:
             self._float_names = [(n, k, shape) for n, k, dt, shape in self._obs_map if dt == torch.float32]
             self._float_sizes = [int(np.prod(shape)) for _, _, shape in self._float_names]
+            self._n_float_obs = sum(self._float_sizes)
             self._other_names = [(n, k, shape) for n, k, dt, shape in self._obs_map if dt != torch.float32]
+        terms = self._task.last_terms
+        parts = [np.asarray(observation[n], dtype=np.float32).reshape(-1) for n, _, _ in self._float_names]
+        tail = [*terms.values(), 0.0 if reward is None else reward, success]
+        parts.append(np.array(tail, dtype=np.float32))
+        flat = np.concatenate(parts)
+        obs = flat[:self._n_float_obs]
+        if fault or not np.isfinite(obs).all():
+            np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        views = torch.from_numpy(flat).split([*self._float_sizes, *([1] * len(tail))])
         groups: dict[str, dict[str, Any]] = {}
-        if self._float_names:
-            flat = np.concatenate([np.asarray(observation[n], dtype=np.float32).reshape(-1)
-                                   for n, _, _ in self._float_names])
-            if fault or not np.isfinite(flat).all():
-                flat = np.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0)
-            for (_, (group, sense), shape), part in zip(self._float_names,
-                                                         torch.from_numpy(flat).split(self._float_sizes)):
-                groups.setdefault(group, {})[sense] = part.view(shape)
+        for (_, (group, sense), shape), part in zip(self._float_names, views):
+            groups.setdefault(group, {})[sense] = part.view(shape)
         for name, (group, sense), shape in self._other_names:  # images (uint8), flags
             groups.setdefault(group, {})[sense] = torch.as_tensor(np.asarray(observation[name])).reshape(shape)
-        terms = self._task.last_terms
+        n = len(self._float_names)
         if terms:
-            values = torch.tensor(list(terms.values()), dtype=torch.float32).split(1)
-            groups["reward_terms"] = dict(zip(terms, values))
-        if extra:
-            groups.update(extra)
-        return TensorDict(groups, batch_size=(), device=self.device)
+            groups["reward_terms"] = dict(zip(terms, views[n:n + len(terms)]))
+        terminated, truncated = done
+        flags = torch.tensor([terminated, truncated, terminated or truncated]).split(1)
+        groups["terminated"], groups["truncated"], groups["done"] = flags
+        if reward is not None:
+            groups["reward"] = views[-2]
+        groups["info"] = {"success": views[-1], "fault": torch.tensor([code], dtype=torch.int64)}
+        return _tensordict(groups, self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         ts = self._env.reset()
-        false = torch.zeros(1, dtype=torch.bool)
-        return self._observation_td(ts.observation, fault=False, extra={
-            "info": {"success": torch.zeros(1), "fault": torch.zeros(1, dtype=torch.int64)},
-            "done": false, "terminated": false.clone(), "truncated": false.clone(),
-        })
+        return self._observation_td(ts.observation, fault=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION_KEY).detach().cpu().numpy().astype(np.float64)
@@ -182,14 +189,8 @@ class ComposerEnv(EnvBase):
         if fault is not None:
             self.fault_counts[fault] += 1
         code = 0 if fault is None else 1 + FAULTS.index(fault)
-        return self._observation_td(ts.observation, fault=fault is not None, extra={
-            "reward": torch.tensor([reward], dtype=torch.float32),
-            "terminated": torch.tensor([terminated]),
-            "truncated": torch.tensor([truncated]),
-            "done": torch.tensor([terminated or truncated]),
-            "info": {"success": torch.tensor([success], dtype=torch.float32),
-                     "fault": torch.tensor([code], dtype=torch.int64)},
-        })
+        return self._observation_td(ts.observation, fault=fault is not None, reward=reward, success=success,
+                                    code=code, done=(terminated, truncated))
 
     def get_state(self) -> dict:
         """A snapshot of the episode in progress; :meth:`set_state` returns to it (see :func:`capture_state`)."""
@@ -268,6 +269,22 @@ def restore_state(env, state: Mapping[str, Any]) -> None:
         o.buffer, o.update_schedule, o.update_interval, o.delay = buffer, schedule, interval, delay
     env.random_state.set_state(state["random_state"])
     env._reset_next_step = state["reset_next_step"]
+
+
+def _tensordict(groups: Mapping[str, Any], device) -> TensorDict:
+    """A tensordict of batch size () from nested dicts of tensors that the bridge made itself.
+
+    ``TensorDict._new_unsafe`` skips the per-entry checks of the constructor (batch size,
+    device, nested conversion): ~25 us a step on ``walk``; the public constructor where a
+    tensordict version lacks it.
+    """
+    new = getattr(TensorDict, "_new_unsafe", None)
+    dev = torch.device(device) if device is not None else None
+    if new is None or (dev is not None and dev.type != "cpu"):  # the constructor moves the entries
+        return TensorDict(groups, batch_size=(), device=device)
+    batch = torch.Size(())
+    return new({k: new(v, batch_size=batch, device=dev) if isinstance(v, dict) else v for k, v in groups.items()},
+               batch_size=batch, device=dev)
 
 
 def make_env(
