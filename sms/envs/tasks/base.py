@@ -187,12 +187,16 @@ def step_outcome(task: SMSTask, timestep, physics) -> StepOutcome:
     return StepOutcome(None, reward, terminated, bool(last and not terminated), float(task.success(physics)))
 
 
+_WARNING_NAMES = tuple(FAULT_WARNINGS)
+_WARNING_INDEX = np.array([int(i) for i in FAULT_WARNINGS.values()])
+
+
 def detect_fault(physics) -> str | None:
     """Name of the first simulation fault in ``physics``, or None."""
     data = physics.data
-    for name, idx in FAULT_WARNINGS.items():
-        if data.warning[int(idx)].number > 0:
-            return name
+    hits = data.warning.number[_WARNING_INDEX] > 0  # one read of the warning counters (was 6 struct reads: 17 us)
+    if hits.any():
+        return _WARNING_NAMES[int(np.argmax(hits))]
     if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all() and np.isfinite(data.act).all()):
         return "non_finite_state"
     return None
