@@ -341,12 +341,15 @@ class MuscleWalkerObservables(composer.Observables):
                 obs.configure(corruptor=self._corruptor(name, opt))
                 continue
             n = substeps or 1
-            kwargs: dict[str, Any] = {"corruptor": self._corruptor(name, opt)}
-            if needs_substeps or n > 1:
-                # One update per `update_interval` control steps, at the end of the step.
-                kwargs["update_interval"] = opt.update_interval * n
-                kwargs["delay"] = opt.delay * n
-            obs.configure(**kwargs)
+            # One update per `update_interval` control steps, at the end of the step.  Without a delay or
+            # a longer interval, composer's defaults (interval 1, buffer 1) do exactly that (its updater
+            # schedules only the last substep's update) on its cheaper path: no schedule kept two control
+            # steps ahead and pruned every step.
+            if needs_substeps:
+                obs.configure(corruptor=self._corruptor(name, opt), update_interval=opt.update_interval * n,
+                              delay=opt.delay * n)
+            else:
+                obs.configure(corruptor=self._corruptor(name, opt), update_interval=1, delay=0)
             if opt.enabled is not None:
                 obs.enabled = opt.enabled
 
