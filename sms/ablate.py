@@ -10,8 +10,9 @@ or run the sweep and read it in one command (each run: stage 1 of the task, a fr
     python -m sms.ablate --run runs/ablation --strategies none,anatomical,dynsyn --seeds 0,1,2 --frames 20000
 
 A run directory is any directory below the given one holding ``config.yaml`` and
-``history.json`` (what :class:`sms.trainer.Trainer` writes).  Runs are grouped by
-their grouping strategy; the table has, per strategy, mean ± SD over seeds of
+``history.json`` (what :class:`sms.trainer.Trainer` writes); directory names do not
+matter.  Runs are grouped by the grouping strategy of their ``config.yaml`` (a
+``grouping.file`` counts as ``file:<name>``) and its ``seed``; the table has, per strategy, mean ± SD over seeds of
 the final training success and return (last logged window of 20 episodes), the
 deterministic evaluation success when the run has an ``eval.json``, and the
 frames to reach a success threshold (default: flat SAC's final success, i.e. the
@@ -99,10 +100,19 @@ def _k_of(run_dir: Path) -> int | None:
 
 
 def read_run(run_dir: Path) -> Run:
+    """One run directory; a malformed ``config.yaml``/``history.json`` is a ``ValueError`` naming the file."""
     import yaml
 
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
-    rows = [r for r in json.loads((run_dir / "history.json").read_text()) if "episode_success" in r]
+    try:
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+        history = json.loads((run_dir / "history.json").read_text())
+        if not isinstance(cfg, dict) or not isinstance(history, list):
+            raise ValueError("not a run's config and history")
+        int(cfg.get("seed", 0))
+    except (ValueError, TypeError, yaml.YAMLError) as exc:
+        raise ValueError(f"{run_dir}: unreadable run directory ({' '.join(str(exc).split())})") from None
+    # rows logged before the first finished episode have no success yet
+    rows = [r for r in history if isinstance(r, dict) and r.get("episode_success") is not None]
     ev = run_dir / "eval.json"
     return Run(run_dir, _strategy_of(cfg), int(cfg.get("seed", 0)), _k_of(run_dir),
                np.asarray([r["frames"] for r in rows], dtype=float),
@@ -114,6 +124,15 @@ def read_run(run_dir: Path) -> Run:
 def find_runs(root: Path) -> list[Run]:
     dirs = sorted({p.parent for p in root.rglob("history.json") if (p.parent / "config.yaml").is_file()})
     return [read_run(d) for d in dirs]
+
+
+def duplicates(runs: Sequence[Run]) -> list[str]:
+    """``strategy seed s: n runs`` for each strategy and seed that more than one run directory holds
+    (two sweeps with other settings below one directory: their rows would mix)."""
+    import collections
+
+    count = collections.Counter((r.strategy, r.seed) for r in runs)
+    return [f"{s} seed {seed}: {n} runs" for (s, seed), n in sorted(count.items()) if n > 1]
 
 
 # ---------------------------------------------------------------- the table
@@ -195,12 +214,15 @@ def plot_curves(runs: Sequence[Run], path: Path, threshold: float, title: str = 
     grid = np.linspace(0, end, 100)
     for strategy in strategies:
         rs = [r for r in runs if r.strategy == strategy and len(r.frames)]
+        if not rs:  # no finished episode yet
+            continue
         for ax, attr in zip(axes, ("success", "ret")):
             curves = np.stack([np.where((grid >= r.frames[0]) & (grid <= r.frames[-1]),
                                         np.interp(grid, r.frames, getattr(r, attr)), np.nan) for r in rs])
             with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
                 __import__("warnings").simplefilter("ignore", RuntimeWarning)
-                mean, sd = np.nanmean(curves, 0), np.nanstd(curves, 0)
+                mean = np.nanmean(curves, 0)  # SD over seeds as in the table (ddof=1; 0 for one seed)
+                sd = np.where((~np.isnan(curves)).sum(0) > 1, np.nanstd(curves, 0, ddof=1), 0.0)
             (line,) = ax.plot(grid, mean, label=f"{strategy} ({len(rs)})")
             ax.fill_between(grid, mean - sd, mean + sd, color=line.get_color(), alpha=0.2, lw=0)
     axes[0].axhline(threshold, color="grey", ls="--", lw=0.8)
@@ -229,7 +251,7 @@ def report(root: Path, out: Path | None = None, threshold: float | None = None) 
     write_csv(rows, out / "ablation.csv", thr)
     plot = plot_curves(runs, out / "ablation.png", thr, title=root.name)
     return {"rows": rows, "threshold": thr, "markdown": md, "table": out / "ablation.md", "plot": plot,
-            "runs": len(runs)}
+            "runs": len(runs), "duplicates": duplicates(runs)}
 
 
 # ------------------------------------------------------------------ running
@@ -297,10 +319,14 @@ def run_sweep(out: Path, strategies: Sequence[str], seeds: Sequence[int], frames
     return dirs
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line on stderr, exit code 2
+        cli_error(message.replace("dir, overrides", "dir"))  # (nargs="*" is never missing)
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    p = argparse.ArgumentParser(prog="python -m sms.ablate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="python -m sms.ablate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dir", help="sweep directory to read (or, with --run, to run into)")
     p.add_argument("--run", action="store_true", help="train the sweep first (stage 1 of --task per run)")
     p.add_argument("--strategies", default=",".join(ABLATION), help="comma-separated, from: " + ", ".join(ABLATION))
@@ -329,12 +355,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             cli_error("--frames and --k must be positive")
         run_sweep(root, strategies, seeds, args.frames, args.k, args.overrides, args.eval_episodes, args.task,
                   args.threads)
-    elif not root.is_dir():
+    elif not root.exists():
         cli_error(f"sweep directory {str(root)!r} does not exist")
+    elif not root.is_dir():
+        cli_error(f"{str(root)!r} is not a directory (give the sweep directory, e.g. multirun/reach/default)")
     try:
         result = report(root, args.out, args.threshold)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         cli_error(str(exc))
+    for line in result["duplicates"]:
+        print(f"warning: {line} below {root} (rows mix them)", file=sys.stderr)
     print(result["markdown"])
     print(f"threshold {result['threshold']:.3f}; table: {result['table']}, plot: {result['plot']}")
     return result

@@ -5,6 +5,10 @@ from the latest checkpoint and replay buffer of the same run directory when ther
 is one).  Hydra is kept thin: the config becomes a typed
 :class:`~sms.config.TrainConfig` and plain constructors do the rest.
 
+With ``-m`` (Hydra's multirun) every combination of comma-separated values is one
+run, in ``multirun/<task>/<name>/<its overrides>`` (see :func:`sweep_subdir`);
+``python -m sms.ablate multirun/<task>/<name>`` makes the table and plot of it.
+
 Without ``+task`` the embedded default is a short ``reach`` training (both
 stages, 100 s of wall-clock each) into ``runs/reach/quickstart``.
 """
@@ -21,6 +25,46 @@ from sms.registry import cli_error
 DEFAULT_OVERRIDES = ["+task=reach", "name=quickstart", "collector.max_seconds=100"]
 
 _GROUPS = ("task", "body", "grouping", "curriculum", "logger", "model/actor", "model/critic", "model/encoder")
+
+
+#: the longest run directory name of a sweep spelled out in full (see :func:`sweep_subdir`)
+SUBDIR_MAX = 96
+#: overrides a shortened sweep run directory name still shows
+SUBDIR_SHOWN = ("task", "grouping", "seed")
+
+
+def sweep_subdir(overrides, exclude=()) -> str:
+    """The directory of one multirun run below the sweep directory (``hydra.sweep.subdir``).
+
+    Its overrides, sorted, as Hydra's ``override_dirname`` (``grouping=dynsyn,seed=1,task=reach``)
+    without the keys in ``exclude`` (``stage``, ``name``: stage 2 of a sweep continues its
+    stage-1 runs).  When that is longer than :data:`SUBDIR_MAX` characters or holds a path, only
+    the task, grouping and seed overrides are spelled out, followed by ``~`` and a hash of all of
+    them, so the name stays short, unique, and the same when the same command runs again.
+    """
+    import hashlib
+
+    skip = {str(k).lstrip("+~") for k in exclude} | {"run_dir"}
+    pairs = (str(o).split("=", 1) for o in overrides if "=" in str(o))
+    items = sorted(f"{key.lstrip('+~')}={value}" for key, value in pairs if key.lstrip("+~") not in skip)
+    full = ",".join(items)
+    if full and len(full) <= SUBDIR_MAX and "/" not in full:
+        return full
+    shown = [i for i in items if i.split("=", 1)[0].split(".")[0] in SUBDIR_SHOWN]
+    short = ",".join(shown).replace("/", "_")[:SUBDIR_MAX]
+    return f"{short}~{hashlib.sha1(full.encode()).hexdigest()[:8]}"
+
+
+def register_resolvers() -> None:
+    """The ``sms_sweep_subdir`` resolver of ``hydra.sweep.subdir`` (idempotent)."""
+    from omegaconf import OmegaConf
+
+    OmegaConf.register_new_resolver("sms_sweep_subdir", lambda overrides, exclude=(): sweep_subdir(
+        list(overrides), list(exclude)), replace=True)
+
+
+#: the sweep directories of the multirun runs of this process (printed at the end)
+_SWEEPS: list[str] = []
 
 
 def _options(group: str) -> list[str]:
@@ -159,6 +203,7 @@ def _main(cfg) -> None:
     import shutil
 
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
     from omegaconf import OmegaConf
 
     from sms.config import to_typed
@@ -167,6 +212,8 @@ def _main(cfg) -> None:
 
     stage = cfg.get("stage")
     typed = to_typed(cfg)
+    if HydraConfig.get().mode == RunMode.MULTIRUN and HydraConfig.get().sweep.dir not in _SWEEPS:
+        _SWEEPS.append(HydraConfig.get().sweep.dir)
     run_dir = Path(typed.run_dir or HydraConfig.get().runtime.output_dir)
     try:
         curriculum = Curriculum.from_dict(dict(task=typed.curriculum.task, stages=typed.curriculum.stages))
@@ -200,6 +247,7 @@ def main(argv: list[str] | None = None) -> None:
         argv = DEFAULT_OVERRIDES + argv
     validate_overrides(argv)
     register_configs()
+    register_resolvers()
     if not any(a.startswith("-") for a in argv):  # (a multirun sweep is checked by Hydra itself)
         dirs = check_config(argv)
         explicit = any(a.lstrip("+").startswith("run_dir=") for a in argv)
@@ -207,7 +255,11 @@ def main(argv: list[str] | None = None) -> None:
             argv.append(f"hydra.run.dir={dirs[0]}")  # Hydra's own files go into the run directory too
         _FRESH_DIRS[:] = [r for r in map(_fresh_root, dirs) if r is not None]
     sys.argv = [sys.argv[0]] + argv
+    _SWEEPS.clear()
     hydra.main(config_path="conf", config_name="config", version_base=None)(_main)()
+    for sweep in _SWEEPS:
+        runs = sum(1 for d in Path(sweep).iterdir() if (d / "config.yaml").is_file())
+        print(f"sweep written to {sweep} ({runs} runs); table and plot: python -m sms.ablate {sweep}")
 
 
 if __name__ == "__main__":

@@ -504,3 +504,25 @@ def test_ablate_bad_input_exits_2(tmp_path, capsys):
             ablate.main(argv)
         assert exc.value.code == 2
         assert needle in capsys.readouterr().err
+
+
+def test_ablate_reads_runs_without_episodes_warns_on_duplicates_and_rejects_a_broken_run(tmp_path, capsys):
+    from sms import ablate
+
+    _fake_run(tmp_path, "none", 0, [0.0, 0.5], 63)
+    _fake_run(tmp_path / "again", "none", 0, [0.0, 0.1], 63)  # a second sweep below the same directory
+    _fake_run(tmp_path, "dynsyn", 0, [], 20)  # no finished episode yet: no success logged
+    hist = tmp_path / "dynsyn-0" / "history.json"
+    hist.write_text(json.dumps([{"frames": 20.0, "episode_success": None}]))
+    res = ablate.main([str(tmp_path)])
+    rows = {r["strategy"]: r for r in res["rows"]}
+    assert rows["none"]["seeds"] == 2 and rows["dynsyn"]["frames"] == 0 and rows["dynsyn"]["reached"] == 0
+    assert (tmp_path / "ablation.png").is_file()
+    err = capsys.readouterr().err
+    assert "warning: none seed 0: 2 runs below" in err
+    hist.write_text("[{")  # a broken run: one line naming it, exit 2
+    with pytest.raises(SystemExit) as exc:
+        ablate.main([str(tmp_path), "--out", str(tmp_path / "t")])
+    assert exc.value.code == 2 and not (tmp_path / "t").exists()
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "dynsyn-0: unreadable run directory" in err[0]

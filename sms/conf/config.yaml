@@ -48,9 +48,10 @@ checkpoint:
 hydra:
   run:
     dir: runs/${task.name}/${name}
-  sweep:
+  sweep:               # python -m sms.train -m ...: one run directory per combination
     dir: multirun/${task.name}/${name}
-    subdir: ${hydra.job.override_dirname}
+    # each run's overrides (grouping=dynsyn,seed=1,task=reach); long ones shortened with a hash (sms.train.sweep_subdir)
+    subdir: ${sms_sweep_subdir:${hydra.overrides.task},${hydra.job.config.override_dirname.exclude_keys}}
   job:
     chdir: false
     config:
