@@ -14,7 +14,8 @@ A run directory is any directory below the given one holding ``config.yaml`` and
 matter.  Runs are grouped by the grouping strategy of their ``config.yaml`` (a
 ``grouping.file`` counts as ``file:<name>``) and its ``seed``; the table has, per strategy, mean ± SD over seeds of
 the final training success and return (last logged window of 20 episodes), the
-deterministic evaluation success when the run has an ``eval.json``, and the
+deterministic evaluation success when the run has an ``eval.json`` (``--eval-episodes``)
+or a ``metrics.json`` (``python -m sms.evaluate RUN_DIR``), and the
 frames to reach a success threshold (default: flat SAC's final success, i.e. the
 ``none`` runs' mean, at least 0.05); the plot has the success and return curves
 against frames, mean ± SD shaded.
@@ -99,26 +100,31 @@ def _k_of(run_dir: Path) -> int | None:
     return None if gi is None else int(gi.max()) + 1
 
 
+#: the deterministic evaluation of a run: :func:`run_sweep`'s, else ``python -m sms.evaluate RUN_DIR``'s
+EVAL_FILES = ("eval.json", "metrics.json")
+
+
 def read_run(run_dir: Path) -> Run:
-    """One run directory; a malformed ``config.yaml``/``history.json`` is a ``ValueError`` naming the file."""
+    """One run directory; a malformed ``config.yaml``/``history.json``/evaluation is a ``ValueError`` naming it."""
     import yaml
 
+    ev = next((run_dir / f for f in EVAL_FILES if (run_dir / f).is_file()), None)
     try:
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
         history = json.loads((run_dir / "history.json").read_text())
-        if not isinstance(cfg, dict) or not isinstance(history, list):
-            raise ValueError("not a run's config and history")
-        int(cfg.get("seed", 0))
+        evaluation = json.loads(ev.read_text()) if ev else {}
+        if not isinstance(cfg, dict) or not isinstance(history, list) or not isinstance(evaluation, dict):
+            raise ValueError("not a run's config, history and evaluation")
+        seed = int(cfg.get("seed", 0))
     except (ValueError, TypeError, yaml.YAMLError) as exc:
         raise ValueError(f"{run_dir}: unreadable run directory ({' '.join(str(exc).split())})") from None
     # rows logged before the first finished episode have no success yet
     rows = [r for r in history if isinstance(r, dict) and r.get("episode_success") is not None]
-    ev = run_dir / "eval.json"
-    return Run(run_dir, _strategy_of(cfg), int(cfg.get("seed", 0)), _k_of(run_dir),
+    return Run(run_dir, _strategy_of(cfg), seed, _k_of(run_dir),
                np.asarray([r["frames"] for r in rows], dtype=float),
                np.asarray([r["episode_success"] for r in rows], dtype=float),
                np.asarray([r.get("episode_return", math.nan) for r in rows], dtype=float),
-               json.loads(ev.read_text()) if ev.is_file() else {})
+               evaluation)
 
 
 def find_runs(root: Path) -> list[Run]:

@@ -511,12 +511,14 @@ def test_ablate_reads_runs_without_episodes_warns_on_duplicates_and_rejects_a_br
 
     _fake_run(tmp_path, "none", 0, [0.0, 0.5], 63)
     _fake_run(tmp_path / "again", "none", 0, [0.0, 0.1], 63)  # a second sweep below the same directory
+    (tmp_path / "again" / "none-0" / "metrics.json").write_text(json.dumps({"success": 0.5}))  # sms.evaluate's
     _fake_run(tmp_path, "dynsyn", 0, [], 20)  # no finished episode yet: no success logged
     hist = tmp_path / "dynsyn-0" / "history.json"
     hist.write_text(json.dumps([{"frames": 20.0, "episode_success": None}]))
     res = ablate.main([str(tmp_path)])
     rows = {r["strategy"]: r for r in res["rows"]}
     assert rows["none"]["seeds"] == 2 and rows["dynsyn"]["frames"] == 0 and rows["dynsyn"]["reached"] == 0
+    assert rows["none"]["eval_success"] == (0.5, 0.0)  # the one run with an evaluation
     assert (tmp_path / "ablation.png").is_file()
     err = capsys.readouterr().err
     assert "warning: none seed 0: 2 runs below" in err
