@@ -51,7 +51,7 @@ from tensordict import TensorDictBase
 
 from sms.config import TrainConfig
 from sms.curricula import Curriculum, EpisodeStats, RewardRelabel, Stage, should_advance, stage_numbers
-from sms.envs.torchrl import FAULTS, EnvFactory
+from sms.envs.torchrl import FAULTS, EnvFactory, parallel_env
 
 log = logging.getLogger("sms.train")
 
@@ -94,11 +94,11 @@ def with_vision(env, visual_encoder):
 
 
 def make_train_env(cfg: TrainConfig, factory: EnvFactory, visual_encoder=None):
-    from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
+    from torchrl.envs import Compose, RewardSum, SerialEnv, StepCounter, TransformedEnv
 
-    if cfg.env.num_envs > 1:
-        cls = ParallelEnv if cfg.env.parallel else SerialEnv
-        base = cls(cfg.env.num_envs, factory)
+    if cfg.env.num_envs > 1:  # worker processes: shared-memory buffers or pipes by the cores (parallel_env)
+        n = cfg.env.num_envs
+        base = parallel_env(n, factory) if cfg.env.parallel else SerialEnv(n, factory)
     else:
         base = factory()
     transforms = [StepCounter(), RewardSum()]
