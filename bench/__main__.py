@@ -7,7 +7,7 @@ thread for the learners), and collects every JSON line they print into ``--out``
 the command exits 1).  ``--quick``: CI-scale budgets (seconds to a few minutes per
 benchmark: the figures exist and are sane, the numbers are not meant to be read).
 
-1. ``env_overhead``: env step of ``reach`` and of ``sms_human`` against raw ``mj_step``, per-sense cost;
+1. ``env_overhead``: env step of ``reach`` and of ``walk`` (``sms_human``) against raw ``mj_step``, per-sense cost;
 2. ``vision``: render, foveation and encoder cost per step;
 3. ``learner``: hierarchical update against flat SAC and TorchRL's SACLoss;
 4. ``sb3_throughput``: training frames/s against stable-baselines3's SAC;
@@ -29,8 +29,10 @@ from pathlib import Path
 PLAN: dict[str, dict[str, list[list[str]]]] = {
     "env_overhead": {
         "full": [["--steps", "200", "--reps", "5", "--profile", "10"],
-                 ["--body", "sms_human", "--steps", "100", "--reps", "5", "--no-senses"]],
-        "quick": [["--steps", "5", "--reps", "1", "--senses", "joint_pos"]],
+                 ["--task", "walk", "--body", "sms_human", "--steps", "100", "--reps", "5", "--profile", "15",
+                  "--no-senses"]],
+        "quick": [["--steps", "5", "--reps", "1", "--senses", "joint_pos"],
+                  ["--task", "walk", "--body", "myolegs", "--steps", "5", "--reps", "1", "--no-senses"]],
     },
     "vision": {
         "full": [[]],

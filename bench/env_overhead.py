@@ -1,7 +1,7 @@
 """What does the TorchRL env cost on top of the physics?
 
-    python -m bench.env_overhead [--body myoarm_r|myolegs|myofullbody|sms_human] [--steps 200] [--reps 5]
-                                 [--senses a,b | --no-senses] [--profile 0]
+    python -m bench.env_overhead [--task reach|walk|passive] [--body myoarm_r|myolegs|myofullbody|sms_human]
+                                 [--steps 200] [--reps 5] [--senses a,b | --no-senses] [--profile 0]
 
 One control step (20 ms, 10 physics substeps) of five layers over the same compiled
 model, from the same state, with the same random excitations:
@@ -14,8 +14,13 @@ model, from the same state, with the same random excitations:
 * ``torchrl``: ``ComposerEnv.step_and_maybe_reset(td)``, what a collector calls per frame
   (``EnvBase.step``'s checks and ``step_mdp`` on top of the bridge).
 
-Every non-vision sense the body offers is on.  ``myoarm_r`` runs the ``reach`` task;
-the other bodies a passive task (:class:`sms.demo.PassiveTask`).  Layers run in
+Every non-vision sense the body offers is on.  ``--task``: ``reach`` (default on
+``myoarm_r``), ``walk`` (the walk task with its reward terms, reference observables and
+termination checks; default body ``sms_human``) or ``passive`` (default on the other
+bodies: :class:`sms.demo.PassiveTask`, no reward, no observables of its own).  Walk's
+termination thresholds are moved out of reach (``fall_height`` -1e9, ``max_keypoint_error``
+1e9: random excitations make the body fall) so that no episode ends inside a timed block;
+the checks still run every step.  Layers run in
 interleaved repetitions (the order rotates); each figure is the median over
 repetitions of ms per control step, ratios are the median of the per-repetition
 ratios (``*_min`` fields: the same from the fastest repetition of each layer).
@@ -47,6 +52,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 BODIES = ("myoarm_r", "myolegs", "myofullbody", "sms_human")
+TASKS = ("reach", "walk", "passive")
+DEFAULT_BODY = {"reach": "myoarm_r", "walk": "sms_human", "passive": "sms_human"}
+#: walk's termination thresholds out of reach: the checks run, no episode ends in a timed block
+WALK_NO_END = {"fall_height": -1e9, "max_keypoint_error": 1e9}
 CONTROL_TIMESTEP = 0.02  # s
 SUBSTEPS = 10  # physics steps of 2 ms per control step
 NO_TIME_LIMIT = 1e9  # s: no episode ends inside a timed block
@@ -80,19 +89,27 @@ def non_vision_senses() -> list[str]:
     return [n for n in SENSES.names() if SENSES.get(n).group != "vision"]
 
 
-def build_env(body: str, senses_on: Sequence[str], seed: int = 0):
+def default_task(body: str) -> str:
+    return "reach" if body == "myoarm_r" else "passive"
+
+
+def build_env(body: str, senses_on: Sequence[str], seed: int = 0, task: str | None = None):
     """A :class:`ComposerEnv` on ``body`` with exactly ``senses_on`` (those the body offers) switched on.
 
-    ``myoarm_r``: the ``reach`` task (its ``target`` observable stays on);
-    other bodies: a passive task on the floor.  No time limit.
+    ``task`` (default :func:`default_task`): ``reach`` (its ``target`` observable stays on),
+    ``walk`` (its ``phase``/``reference`` observables stay on; terminations out of reach:
+    :data:`WALK_NO_END`) or ``passive`` (on the floor).  No time limit.
     """
     from sms.envs.senses import SENSES
     from sms.envs.torchrl import ComposerEnv, EnvFactory
 
+    task = task or default_task(body)
     switches = {n: {"enabled": n in senses_on} for n in SENSES.names()}
-    if body == "myoarm_r":
-        factory = EnvFactory("reach", body=body, seed=seed, overrides={"senses": switches, "time_limit": NO_TIME_LIMIT})
+    if task in ("reach", "walk"):
+        factory = EnvFactory(task, body=body, seed=seed, overrides={"senses": switches, "time_limit": NO_TIME_LIMIT})
         env = factory()
+        if task == "walk":
+            env.task.apply_stage({}, WALK_NO_END)
     else:
         from dm_control import composer
 
@@ -123,6 +140,22 @@ def offered_senses(env) -> list[str]:
 
 
 # ------------------------------------------------------------------------ timing
+#: what a timed block reads: ``cpu`` (this thread's CPU time: a descheduled thread on a shared
+#: machine does not count; the layers are single-threaded) or ``wall`` (``time.perf_counter``)
+CLOCKS: dict[str, Callable[[], float]] = {"cpu": time.thread_time, "wall": time.perf_counter}
+_clock = ["cpu"]
+
+
+def set_clock(name: str) -> None:
+    if name not in CLOCKS:
+        raise ValueError(f"unknown clock {name!r}; valid choices: {', '.join(CLOCKS)}")
+    _clock[0] = name
+
+
+def clock() -> float:
+    return CLOCKS[_clock[0]]()
+
+
 def median(values: Sequence[float]) -> float:
     return float(statistics.median(values))
 
@@ -199,11 +232,11 @@ class Layers:
         model, data = self.model, self.raw_data
         self.snapshot.restore(model, data)
         ctrl = data.ctrl
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in self.actions:
             ctrl[:] = a
             mujoco.mj_step(model, data, SUBSTEPS)
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         self.final_qpos["raw"] = data.qpos.copy()
         return dt
 
@@ -211,33 +244,33 @@ class Layers:
         physics = self.cenv.physics
         self.snapshot.restore(self.model, self.data)
         set_control, step = physics.set_control, physics.step
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in self.actions:
             set_control(a)
             for _ in range(SUBSTEPS):
                 step()
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         self._finish("physics")
         return dt
 
     def composer(self) -> float:
         self.snapshot.restore(self.model, self.data)
         step = self.cenv.step
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in self.actions:
             step(a)
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         self._finish("composer")
         return dt
 
     def bridge(self) -> float:
         self.snapshot.restore(self.model, self.data)
         td, key, step = self._td, self._action_key, self.env._step
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in self.torch_actions:
             td.set(key, a)
             step(td)
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         self._finish("bridge")
         return dt
 
@@ -247,11 +280,11 @@ class Layers:
         td, key, step = self._td, self._action_key, self.env.step_and_maybe_reset
         if profiler is not None:
             profiler.enable()
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in self.torch_actions:
             td.set(key, a)
             _, td = step(td)
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         if profiler is not None:
             profiler.disable()
         self._td = td
@@ -262,13 +295,13 @@ class Layers:
         """The observation path of ``steps`` control steps, without physics: composer's updater
         (schedule, one update per substep, read-out) and the bridge's conversion to a tensordict."""
         updater, convert = self.cenv._observation_updater, self.env._observation_td
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(self.steps):
             updater.prepare_for_next_control_step()
             for _ in range(SUBSTEPS):
                 updater.update()
             convert(updater.get_observation(), False)
-        return time.perf_counter() - t0
+        return clock() - t0
 
     def _finish(self, layer: str) -> None:
         """Keep the final state; count a block whose episode ended (a reset puts the clock back)."""
@@ -287,8 +320,10 @@ def ms(seconds: Sequence[float], steps: int) -> list[float]:
 
 
 # ------------------------------------------------------------------------ figures
-def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[dict, "Layers"]:
-    env = build_env(body, non_vision_senses(), seed)
+def overhead_figure(body: str, steps: int, reps: int, seed: int = 0,
+                    task: str | None = None) -> tuple[dict, "Layers"]:
+    task = task or default_task(body)
+    env = build_env(body, non_vision_senses(), seed, task)
     layers = Layers(env, steps, seed)
     times = interleaved({"raw": layers.raw, "physics": layers.physics, "composer": layers.composer,
                          "bridge": layers.bridge, "torchrl": layers.torchrl}, reps)
@@ -296,13 +331,14 @@ def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[di
     figure = {
         "figure": "env_step_overhead",
         "body": body,
-        "task": "reach" if body == "myoarm_r" else "passive",
+        "task": task,
         "n_units": env.n_units,
         "senses": offered_senses(env),
         "substeps": SUBSTEPS,
         "steps": steps,
         "reps": reps,
         "stat": "median over interleaved repetitions; ratios: median of per-repetition ratios; *_min: fastest",
+        "clock": _clock[0],
         "raw_ms": round(median(t["raw"]), 4),
         "physics_ms": round(median(t["physics"]), 4),
         "composer_ms": round(median(t["composer"]), 4),
@@ -323,9 +359,10 @@ def overhead_figure(body: str, steps: int, reps: int, seed: int = 0) -> tuple[di
     return figure, layers
 
 
-def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: int = 0) -> dict:
+def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: int = 0,
+                 task: str | None = None) -> dict:
     configs = {"none": [], **{s: [s] for s in senses}, "all": list(senses)}
-    layers = {name: Layers(build_env(body, on, seed), steps, seed) for name, on in configs.items()}
+    layers = {name: Layers(build_env(body, on, seed, task), steps, seed) for name, on in configs.items()}
     blocks = {}
     for name, lay in layers.items():
         blocks[("step", name)] = lay.torchrl
@@ -346,7 +383,9 @@ def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: 
         lay.env.close()
     return {
         "figure": "sense_cost",
+        "clock": _clock[0],
         "body": body,
+        "task": task or default_task(body),
         "steps": steps,
         "reps": reps,
         "stat": ("median over interleaved repetitions; *_extra_ms: median of per-repetition (config - none); "
@@ -357,7 +396,7 @@ def sense_figure(body: str, senses: Sequence[str], steps: int, reps: int, seed: 
     }
 
 
-def profile_figure(layers: "Layers", top: int) -> dict:
+def profile_figure(layers: "Layers", top: int, task: str) -> dict:
     """cProfile of the torchrl layer: self time per package and the ``top`` functions of most self time."""
     import cProfile
     import pstats
@@ -377,6 +416,7 @@ def profile_figure(layers: "Layers", top: int) -> dict:
     return {
         "figure": "env_step_profile",
         "body": layers.env.composer_env.task.walker.body,
+        "task": task,
         "layer": "torchrl",
         "steps": steps,
         "profiled_ms_per_step": round(1e3 * total / steps, 4),
@@ -409,33 +449,43 @@ def _short(file: str) -> str:
 def main(argv: Sequence[str] | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--body", default="myoarm_r", choices=BODIES)
+    p.add_argument("--task", default=None, choices=TASKS,
+                   help="reach, walk or passive (default: reach on myoarm_r, passive on the other bodies)")
+    p.add_argument("--body", default=None, choices=BODIES,
+                   help="default: myoarm_r, or sms_human with --task walk/passive")
     p.add_argument("--steps", type=int, default=200, help="control steps per timed block")
     p.add_argument("--reps", type=int, default=5, help="interleaved repetitions")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--senses", default=None,
                    help="comma-separated senses of the per-sense figure (default: every one the body offers)")
     p.add_argument("--no-senses", action="store_true", help="skip the per-sense figure")
+    p.add_argument("--clock", default="cpu", choices=tuple(CLOCKS),
+                   help="cpu: this thread's CPU time (default; robust on a shared machine), wall: perf_counter")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also profile the torchrl layer and list the N functions of most self time")
     args = p.parse_args(argv)
+    if args.body is None:
+        args.body = DEFAULT_BODY[args.task or "reach"]
+    if args.task is None:
+        args.task = default_task(args.body)
 
     import torch
 
     import sms  # noqa: F401 - native library load order (sms/_preload.py)
 
     torch.set_num_threads(1)
-    figure, layers = overhead_figure(args.body, args.steps, args.reps, args.seed)
+    set_clock(args.clock)
+    figure, layers = overhead_figure(args.body, args.steps, args.reps, args.seed, args.task)
     print(json.dumps(figure), flush=True)
     if args.profile:
-        print(json.dumps(profile_figure(layers, args.profile)), flush=True)
+        print(json.dumps(profile_figure(layers, args.profile, args.task)), flush=True)
     layers.env.close()
     if not args.no_senses:
         senses = figure["senses"] if args.senses is None else [s for s in args.senses.split(",") if s]
         missing = sorted(set(senses) - set(figure["senses"]))
         if missing:
             p.error(f"{args.body} does not offer {missing}; it offers {', '.join(figure['senses'])}")
-        print(json.dumps(sense_figure(args.body, senses, args.steps, args.reps, args.seed)), flush=True)
+        print(json.dumps(sense_figure(args.body, senses, args.steps, args.reps, args.seed, args.task)), flush=True)
 
 
 if __name__ == "__main__":

@@ -8,9 +8,13 @@
   driven by random excitations as a collector would (``rand_action`` then
   ``step_and_maybe_reset``; episodes end and reset as usual).  An env step of the
   parallel env counts as 2 frames.  Target on 2 cores: ``parallel / single >= 1.8``.
-  Diagnostics: the same with ``ParallelEnv(use_buffers=False)`` (workers answer through
-  pipes, which the parent blocks on, instead of shared-memory flags, which it
-  spin-polls), and the parent process's CPU seconds per wall second in each variant.
+  ``make_env`` picks the transport (:func:`sms.envs.torchrl.parallel_env`: shared-memory
+  buffers only with a core to spare for the parent, else pipes; ``parallel_transport``).
+  Diagnostics: both transports explicitly, ``ParallelEnv(use_buffers=True)`` (the parent
+  spin-polls shared-memory flags for the workers' answers) and ``use_buffers=False``
+  (workers answer through pipes, which the parent blocks on); the CPU seconds per wall
+  second of the parent and of each worker (Linux ``/proc``) in each variant, and the
+  machine's 1-minute load average (on a shared machine the workers get what is left).
 * ``physics_vs_units``: ms per physics step (2 ms of simulated time; raw
   ``mujoco.mj_step`` on the compiled model, random excitations held for a 10-substep
   control step, started from the task's initial pose) against the number of
@@ -44,6 +48,16 @@ from bench.env_overhead import BODIES, SUBSTEPS, Layers, build_env, interleaved,
 SYNTHETIC = {"synthetic1266": ("sms_human", 1266)}
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (Linux ``/proc``; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 class Collector:
     """Random excitations through ``rand_action`` and ``step_and_maybe_reset``, as a collector loop does."""
 
@@ -53,30 +67,42 @@ class Collector:
         self._td = env.reset()
 
         self.parent_cpu: list[float] = []  # CPU seconds of this (parent) process per wall second, per block
+        self.worker_cpu: list[float] = []  # CPU seconds of each worker process per wall second (mean), per block
+
+    def _worker_pids(self) -> list[int]:
+        return [w.pid for w in getattr(self.env, "_workers", None) or [] if getattr(w, "pid", None)]
+
+    def _workers_cpu(self) -> float | None:
+        values = [_cpu_seconds(pid) for pid in self._worker_pids()]
+        return None if not values or None in values else sum(values)
 
     def block(self) -> float:
         env, td = self.env, self._td
+        w0 = self._workers_cpu()
         c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(self.steps):
             env.rand_action(td)
             _, td = env.step_and_maybe_reset(td)
         dt = time.perf_counter() - t0
         self.parent_cpu.append((time.process_time() - c0) / dt)
+        w1 = self._workers_cpu()
+        if w0 is not None and w1 is not None:
+            self.worker_cpu.append((w1 - w0) / dt / len(self._worker_pids()))
         self._td = td
         return dt
 
 
 def throughput_figure(steps: int, reps: int, seed: int = 0, with_no_buffers: bool = True) -> dict:
-    from sms.envs.torchrl import make_env
-
     from torchrl.envs import ParallelEnv
 
     from sms.envs.torchrl import EnvFactory, make_env
 
     envs = {"single": make_env("reach", num_envs=1, seed=seed), "parallel": make_env("reach", num_envs=2, seed=seed)}
     if with_no_buffers:
-        envs["parallel_no_buffers"] = ParallelEnv(2, EnvFactory("reach", seed=seed), use_buffers=False)
-        envs["parallel_no_buffers"].set_seed(seed)
+        for name, buffers in (("parallel_buffers", True), ("parallel_no_buffers", False)):
+            envs[name] = ParallelEnv(2, EnvFactory("reach", seed=seed), use_buffers=buffers)
+            envs[name].set_seed(seed)
+    transport = "shared-memory buffers" if envs["parallel"]._use_buffers else "pipes"
     try:
         collectors = {k: Collector(env, steps) for k, env in envs.items()}
         times = interleaved({k: c.block for k, c in collectors.items()}, reps)
@@ -86,10 +112,9 @@ def throughput_figure(steps: int, reps: int, seed: int = 0, with_no_buffers: boo
     rate = {k: [collectors[k].frames_per_step * steps / s for s in v] for k, v in times.items()}
     diagnostic = {}
     if with_no_buffers:
-        diagnostic = {
-            "parallel2_no_buffers_steps_per_s": round(median(rate["parallel_no_buffers"]), 1),
-            "parallel2_no_buffers_over_single": round(paired_ratio(rate["parallel_no_buffers"], rate["single"]), 3),
-        }
+        for m in ("buffers", "no_buffers"):
+            diagnostic[f"parallel2_{m}_steps_per_s"] = round(median(rate[f"parallel_{m}"]), 1)
+            diagnostic[f"parallel2_{m}_over_single"] = round(paired_ratio(rate[f"parallel_{m}"], rate["single"]), 3)
     return {
         "figure": "env_throughput",
         "task": "reach",
@@ -103,8 +128,11 @@ def throughput_figure(steps: int, reps: int, seed: int = 0, with_no_buffers: boo
         "parallel2_over_single": round(paired_ratio(rate["parallel"], rate["single"]), 3),
         "parallel2_over_single_best": round(max(rate["parallel"]) / max(rate["single"]), 3),
         "target_parallel2_over_single": 1.8,
+        "parallel_transport": transport,
         **diagnostic,
         "parent_cpu_per_wall_s": {k: round(median(c.parent_cpu), 2) for k, c in collectors.items()},
+        "worker_cpu_per_wall_s": {k: round(median(c.worker_cpu), 2) for k, c in collectors.items() if c.worker_cpu},
+        "load_average_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
     }
 
 

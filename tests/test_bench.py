@@ -44,6 +44,24 @@ def test_env_overhead_prints_its_figures(capsys):
         assert row["step_ms"] > 0 and row["observe_ms"] > 0
 
 
+def test_env_overhead_walk_runs_the_walk_task_with_every_non_vision_sense(capsys):
+    from bench import env_overhead
+
+    figs = figures(capsys, env_overhead.main, ["--task", "walk", "--body", "myolegs", "--steps", "2", "--reps", "1",
+                                               "--no-senses", "--clock", "wall"])
+    o = figs["env_step_overhead"]
+    assert (o["task"], o["body"], o["n_units"], o["clock"]) == ("walk", "myolegs", 80, "wall")
+    assert {"joint_acc", "joint_pos", "muscle_force", "touch"} <= set(o["senses"])
+    assert o["max_trajectory_gap"] == 0.0 and o["blocks_with_episode_end"] == 0
+    env = env_overhead.build_env("myolegs", ["joint_pos"], task="walk")
+    try:  # the walk task's own observables and reward terms stay; termination is out of reach
+        assert {"phase", "reference", "joint_pos"} == set(env.observation_spec["observation"].keys())
+        assert "keypoints" in env.observation_spec["reward_terms"].keys()
+        assert env.task.constraints["fall_height"] < -1e8
+    finally:
+        env.close()
+
+
 def test_env_overhead_passive_body_has_only_the_senses_asked_for():
     from bench.env_overhead import build_env, offered_senses
 
@@ -192,3 +210,19 @@ def test_bench_all_collects_the_json_lines(tmp_path, capsys):
     records = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["figure"] for r in records] == ["learner_update"] and records[0]["benchmark"] == "learner"
     assert all(v > 0 for v in records[0]["ms"].values())
+
+
+def test_parallel_env_uses_shared_buffers_only_with_a_core_to_spare(monkeypatch):
+    """TorchRL's parent spin-polls shared-memory flags: on as many cores as workers it takes their CPU time."""
+    from sms.envs import torchrl as T
+
+    for cpus, buffers in ((2, False), (3, True)):
+        monkeypatch.setattr(T, "available_cpus", lambda cpus=cpus: cpus)
+        env = T.parallel_env(2, T.EnvFactory("reach", seed=0))
+        try:
+            assert env._use_buffers is buffers
+        finally:
+            env.close(raise_if_closed=False)
+    env = T.parallel_env(2, T.EnvFactory("reach", seed=0), use_buffers=True)
+    assert env._use_buffers is True
+    env.close(raise_if_closed=False)

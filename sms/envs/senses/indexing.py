@@ -29,6 +29,7 @@ _LAYOUT = {
     ("actuator", "velocity"): ("actuator_velocity", None, None),
     ("actuator", "force"): ("actuator_force", None, None),
     ("actuator", "act"): ("act", "actuator_actadr", "actuator_actnum"),
+    ("actuator", "ctrl"): ("ctrl", None, None),
     ("sensor", "sensordata"): ("sensordata", "sensor_adr", "sensor_dim"),
     ("site", "xpos"): ("site_xpos", None, None),
     ("body", "xpos"): ("xpos", None, None),
