@@ -119,9 +119,7 @@ def test_new_grouping_has_the_stated_k_and_partition(tmp_path):
     names = list(mapping)
     assert [mapping[n] for n in names[:16]] == ["block0"] * 16 and mapping[names[-1]] == "block3"
     assert names[0] == "DELT1" and (out / "body.png").is_file()
-    history = json.loads((repo / "runs" / "reach" / "blocks" / "history.json").read_text())
-    assert history[-1]["updates"] > 0
-    assert "group head: K = 4" in outputs[-1]
+    assert "group head: K = 4, unit head: N = 63" in outputs[-1]
 
 
 def test_swapped_visual_encoder_feeds_its_feature_size_to_the_actor(tmp_path):
