@@ -293,7 +293,14 @@ def load_buffer(buffer, path: Path) -> None:
     from tensordict import TensorDict
 
     meta = json.loads((path / "meta.json").read_text())
+    # (load_memmap silently zero-fills a short file: compare every file with its tensor's size first)
+    sizes = {f.resolve(): f.stat().st_size for f in (path / "rows").rglob("*.memmap")}
     rows = TensorDict.load_memmap(path / "rows")
+    for key, t in rows.items(True, True):
+        name = getattr(t, "filename", None)
+        if name is not None and sizes.get(Path(name).resolve()) != t.numel() * t.element_size():
+            raise RuntimeError(f"{path}: {name} holds {sizes.get(Path(name).resolve())} bytes, its tensor "
+                               f"{key} needs {t.numel() * t.element_size()}")
     buffer.empty()
     buffer.extend(rows)
     buffer.writer._cursor = meta["cursor"]
@@ -500,8 +507,16 @@ class Trainer:
         return final
 
     def load_checkpoint(self, path: Path) -> None:
-        state = torch.load(path / "state.pt", weights_only=False)
-        saved, ours = state["grouping"], self.grouping.group_index
+        """Restore everything from checkpoint ``path``; any problem with its content is one ``ValueError``."""
+        def unusable(e: BaseException) -> ValueError:  # (a file that verifies but cannot be read: one clear error)
+            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            return ValueError(f"checkpoint {path} is unusable ({type(e).__name__}: {first[:200]})")
+
+        try:
+            state = torch.load(path / "state.pt", weights_only=False)
+            saved, ours = state["grouping"].reshape(-1), self.grouping.group_index
+        except Exception as e:  # noqa: BLE001 - unpickling a damaged file raises anything
+            raise unusable(e) from None
         if saved.numel() != ours.numel():
             raise ValueError(f"checkpoint {path} is for a body with {saved.numel()} muscles, this one has "
                              f"{ours.numel()}: use another run_dir")
@@ -509,20 +524,23 @@ class Trainer:
             self.agent.loss.load_state_dict(state["loss"])
             for k, o in self.optimizers.items():
                 o.load_state_dict(state["optimizers"][k])
-        except (RuntimeError, KeyError, ValueError) as e:
+        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as e:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ValueError(f"checkpoint {path} does not fit this model ({first}): use another run_dir") from None
-        self.frames, self.updates = state["frames"], state["updates"]
-        self.stage_no, self.stage_frames = state["stage"], state["stage_frames"]
-        self.completed = list(state["completed"])
-        self.fault_counts.update(state["fault_counts"])
-        self.history = list(state["history"])
-        self._stage_stats = state.get("stage_stats")
-        if (path / "buffer").exists():
-            load_buffer(self.buffer, path / "buffer")
-        _set_rng_state(state["rng"])
-        if "sampler_rng" in state:
-            self.sampler_rng.set_state(state["sampler_rng"])
+        try:
+            self.frames, self.updates = int(state["frames"]), int(state["updates"])
+            self.stage_no, self.stage_frames = int(state["stage"]), int(state["stage_frames"])
+            self.completed = list(state["completed"])
+            self.fault_counts.update(state["fault_counts"])
+            self.history = list(state["history"])
+            self._stage_stats = state.get("stage_stats")
+            if (path / "buffer").exists():
+                load_buffer(self.buffer, path / "buffer")
+            _set_rng_state(state["rng"])
+            if "sampler_rng" in state:
+                self.sampler_rng.set_state(state["sampler_rng"])
+        except Exception as e:  # noqa: BLE001 - a damaged buffer or state raises anything
+            raise unusable(e) from None
 
     # ------------------------------------------------------------ signals
     def _on_signal(self, signum, frame) -> None:

@@ -294,14 +294,17 @@ def load_grouping_file(path: str | Path, muscle_names: Sequence[str]) -> Groupin
     Raises ``ValueError`` naming the units the file lists that the model lacks,
     and the model's units the file does not assign.
     """
-    path = Path(path)
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
+    import yaml
 
-        mapping = yaml.safe_load(text)
-    else:
-        mapping = json.loads(text)
+    path = Path(path)
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+        mapping = yaml.safe_load(text) if path.suffix in (".yaml", ".yml") else json.loads(text)
+    except (UnicodeDecodeError, yaml.YAMLError, json.JSONDecodeError, RecursionError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"{path}: not a {'YAML' if path.suffix in ('.yaml', '.yml') else 'JSON'} file "
+                         f"({first})") from None
     if not isinstance(mapping, dict) or not all(isinstance(v, str) for v in mapping.values()):
         raise ValueError(f"{path}: expected a mapping of unit name -> group name")
     mapping = {str(k): v for k, v in mapping.items()}

@@ -270,7 +270,7 @@ def load_reference(path: str | Path | None = None) -> Reference:
                          source=str(path))
     except ReferenceError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError, RecursionError) as exc:
         raise ReferenceError(f"{path}: bad metadata ({type(exc).__name__}: {exc})") from None
 
 

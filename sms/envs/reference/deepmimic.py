@@ -123,7 +123,7 @@ def load_clip(path: str | Path) -> Clip:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise ReferenceError(f"{path}: no such DeepMimic clip") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ReferenceError(f"{path}: not a DeepMimic JSON clip ({exc})") from None
     if not isinstance(data, dict) or "Frames" not in data:
         raise ReferenceError(f"{path}: a DeepMimic clip is a JSON object with a 'Frames' list")
@@ -139,7 +139,7 @@ def load_clip(path: str | Path) -> Clip:
             raise ReferenceError(f"{path}: frame {i} has {n} values; a humanoid3d frame has {FRAME_SIZE}")
     try:
         arr = np.asarray(frames, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # (OverflowError: an integer beyond float range)
         raise ReferenceError(f"{path}: frames must hold numbers only") from None
     if not np.isfinite(arr).all():
         i = int(np.argwhere(~np.isfinite(arr))[0, 0])
