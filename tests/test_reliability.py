@@ -722,3 +722,86 @@ def test_gymnasium_adapter_counts_a_nan_excitation_as_a_fault():
         assert info["fault"] is None  # (a finite excitation above 1 is clipped)
     finally:
         env.close()
+
+
+# ========================================================= Ctrl-C, workers
+PARALLEL = [
+    "+task=reach", "+stage=1", "seed=2", "env.num_envs=2", *TRAIN_TINY, "collector.init_random_frames=20",
+    "model.encoder.input_transform=symlog",  # (no calibration rollout: a faster start)
+    "checkpoint.interval=1000", "curriculum.stages.0.advance.frames=200",
+]
+
+
+def _descendants(pid: int) -> set[int]:
+    import psutil
+
+    try:
+        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
+    except psutil.NoSuchProcess:
+        return set()
+
+
+def _alive(pids) -> list[int]:
+    import psutil
+
+    alive = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                alive.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def test_ctrl_c_with_parallel_env_workers_checkpoints_leaves_no_orphans_and_resumes(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while two ParallelEnv workers
+    collect: the trainer finishes the step, writes a checkpoint and exits 130 (128 + SIGINT) with one line
+    saying how to continue; no worker process survives it; the same command continues from that checkpoint
+    and finishes the stage."""
+    run = tmp_path / "run"
+    log = tmp_path / "out.txt"
+    cmd = [sys.executable, "-m", "sms.train", *PARALLEL, f"run_dir={run}"]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=tmp_path, env=ENV, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 300
+        # collecting: the first log row (frames >= 20) is written and both workers are up
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, log.read_text()[-3000:]
+            workers |= _descendants(proc.pid)
+            rows = [p for p in run.rglob("*.csv") if p.stat().st_size > 0] if run.exists() else []
+            if rows and len(_alive(workers)) >= 2:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("training did not start collecting: " + log.read_text()[-3000:])
+        workers |= _descendants(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)  # (the session leader's pid is the group id)
+        rc = proc.wait(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    text = log.read_text()
+    assert rc == 128 + signal.SIGINT, text[-3000:]
+    assert "interrupted by SIGINT" in text and "run the same command to continue" in text, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    ck = latest_checkpoint(run)
+    assert ck is not None and validate_checkpoint(ck) is None
+    frames = _state(ck)["frames"]
+    assert 20 <= frames < 200 and frames % 2 == 0  # whole steps of both workers
+    assert len(workers) >= 2
+    deadline = time.monotonic() + 10
+    while _alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(workers), f"orphan worker processes: {_alive(workers)}"
+
+    resumed = subprocess.run(cmd, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=400)
+    out = resumed.stdout + resumed.stderr
+    assert resumed.returncode == 0, out[-3000:]
+    assert f"(frames={frames}, stage=1)" in out
+    final = _state(latest_checkpoint(run))
+    assert final["frames"] == 200 and final["completed"] == [1]

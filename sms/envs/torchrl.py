@@ -55,6 +55,13 @@ class EnvFactory:
         return build_composer_env(self.task, stage=self.stage, body=self.body, seed=self.seed, **self.overrides)
 
     def __call__(self) -> "ComposerEnv":
+        import multiprocessing
+        import signal
+
+        if multiprocessing.parent_process() is not None:
+            # A worker (ParallelEnv, multiprocess collector): Ctrl-C reaches the whole process group, and the
+            # main process, not the worker, handles it (finishes the step, checkpoints, then stops the workers).
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         return ComposerEnv(self.composer_env(), device=self.device)
 
 
