@@ -47,6 +47,11 @@ class CollectorConfig:
     frames_per_batch: int = 50  # frames collected between rounds of updates
     max_frames_per_traj: int = -1  # -1: episodes end only by the task
     max_seconds: Optional[float] = None  # wall-clock budget of each stage (None: frames only)
+    backend: str = "local"  # local (this process steps the envs) or distributed (TorchRL's DistributedCollector)
+    workers: int = 2  # distributed: collector processes
+    launcher: str = "mp"  # distributed: mp (processes on this machine) or submitit (Slurm)
+    dist_backend: str = "gloo"  # distributed: torch.distributed backend
+    tcp_port: Optional[int] = None  # distributed: rank-0 rendezvous port (None: a free port)
 
 
 @dataclasses.dataclass
@@ -152,6 +157,9 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
 
+COLLECTOR_BACKENDS = ("local", "distributed")
+
+
 def _bad(name: str, value: Any, rule: str) -> ValueError:
     return ValueError(f"{name} must be {rule}, got {value!r}")
 
@@ -168,6 +176,12 @@ def validate(cfg: TrainConfig) -> None:
          "at least 1"),
         ("collector.max_seconds", cfg.collector.max_seconds,
          cfg.collector.max_seconds is None or cfg.collector.max_seconds > 0, "positive or null"),
+        ("collector.backend", cfg.collector.backend, cfg.collector.backend in COLLECTOR_BACKENDS,
+         f"one of {', '.join(COLLECTOR_BACKENDS)}"),
+        ("collector.workers", cfg.collector.workers, cfg.collector.workers >= 1, "at least 1"),
+        ("collector.frames_per_batch", cfg.collector.frames_per_batch,
+         cfg.collector.backend != "distributed" or cfg.collector.frames_per_batch % cfg.collector.workers == 0,
+         f"a multiple of collector.workers ({cfg.collector.workers}) with collector=distributed"),
         ("optim.batch_size", cfg.optim.batch_size, cfg.optim.batch_size >= 1, "at least 1"),
         ("optim.batch_size", cfg.optim.batch_size, cfg.optim.batch_size <= cfg.replay_buffer.size,
          f"at most replay_buffer.size ({cfg.replay_buffer.size})"),

@@ -9,6 +9,7 @@ defaults:
   - grouping: anatomical
   - curriculum: reach
   - logger: csv
+  - collector: local
   - _self_
 
 seed: 0              # seeds torch, numpy and the environments
