@@ -231,6 +231,49 @@ def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: in
     )
 
 
+class PolicyParts(torch.nn.Module):
+    """What :class:`WarmupPolicy` reads of an agent (its actor and refinement), as registered modules:
+    a copy travels to collector processes, and their weights (the amplitude too) can be sent after it."""
+
+    def __init__(self, agent):
+        super().__init__()
+        self.actor, self.refinement = agent.actor, agent.refinement
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("localhost", 0))
+        return int(s.getsockname()[1])
+
+
+def make_distributed_collector(cfg: TrainConfig, factory: EnvFactory, agent, random_frames: int, total_frames: int,
+                               visual_encoder=None):
+    """TorchRL's ``DistributedCollector`` over ``cfg.collector.workers`` processes (``collector=distributed``).
+
+    Worker ``i`` builds ``make_train_env`` of ``factory`` seeded ``factory.seed + i`` and runs a copy
+    of the warm-up policy (``random_frames`` split over the workers); the learner sends the actor's
+    weights with :meth:`update_policy_weights_` after each round of updates.  Batches arrive as
+    ``(workers, frames_per_batch / workers)``, like a ``ParallelEnv``'s.
+    """
+    import functools
+
+    from torchrl.collectors import Collector
+    from torchrl.collectors.distributed import DistributedCollector
+
+    c = cfg.collector
+    envs = [functools.partial(make_train_env, cfg, dataclasses.replace(factory, seed=factory.seed + i), visual_encoder)
+            for i in range(c.workers)]
+    policy = WarmupPolicy(PolicyParts(agent), -(-random_frames // c.workers))
+    return DistributedCollector(
+        envs, policy, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+        max_frames_per_traj=c.max_frames_per_traj, collector_class=Collector,
+        collector_kwargs={"auto_register_policy_transforms": False}, sync=True, backend=c.dist_backend,
+        launcher=c.launcher, tcp_port=c.tcp_port if c.tcp_port is not None else _free_port(),
+    )
+
+
 def make_logger(cfg: TrainConfig, run_dir: Path):
     from torchrl.record.loggers import CSVLogger
 
@@ -620,9 +663,15 @@ class Trainer:
                 # resumed from the checkpoint that ends the previous segment continues exactly the same.
                 init_random = max(0, cfg.collector.init_random_frames - self.frames)
                 factory = make_env_factory(cfg, stage, seed=segment_seed(cfg.seed, number, self.frames))
-                env = make_train_env(cfg, factory, self.visual_encoder)
-                collector = make_collector(cfg, env, WarmupPolicy(self.agent, init_random),
-                                           total_frames=self._segment_frames(stage))
+                distributed = cfg.collector.backend == "distributed"
+                if distributed:
+                    env = None
+                    collector = make_distributed_collector(cfg, factory, self.agent, init_random,
+                                                           self._segment_frames(stage), self.visual_encoder)
+                else:
+                    env = make_train_env(cfg, factory, self.visual_encoder)
+                    collector = make_collector(cfg, env, WarmupPolicy(self.agent, init_random),
+                                               total_frames=self._segment_frames(stage))
                 try:
                     for data in collector:
                         self.agent.set_refinement_amplitude(stage.refinement(self.stage_frames))
@@ -635,6 +684,8 @@ class Trainer:
                         if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
                             for _ in range(max(1, int(round(cfg.optim.utd_ratio * n)))):
                                 losses = self.update()
+                            if distributed:  # the workers' copies of the actor (and its amplitude)
+                                collector.update_policy_weights_()
                         fps = (self.frames - frames0) / max(1e-9, time.perf_counter() - t0)
                         bar.update(n)
                         ret, succ = stats.mean("return", 20), stats.mean("success", 20)
@@ -655,7 +706,8 @@ class Trainer:
                             break
                 finally:
                     collector.shutdown()
-                    env.close(raise_if_closed=False)  # (the collector closes a ParallelEnv already)
+                    if env is not None:
+                        env.close(raise_if_closed=False)  # (the collector closes a ParallelEnv already)
                 if self._signal is not None:
                     path = self.save_checkpoint(stats, episodes)
                     log.warning("%s: checkpoint %s written (frames=%d, stage=%d); exiting",
