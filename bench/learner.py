@@ -22,7 +22,13 @@ an update (loss forward, backward, optimiser steps, target update; interleaved a
 above, the first repetition a warm-up) and the N functions that ``hier_a05`` calls more
 often than ``flat`` (cProfile's exact counts), ranked by the profiled time of the extra calls.
 
-One JSON line per figure: ``learner_update`` and, with ``--profile``, ``learner_phases``.
+``--sb3``: first ``learner_vs_sb3``, flat sms SAC (K = N, A = 0) against stable-baselines3's
+``SAC.train`` (the networks of :mod:`bench.sb3_throughput`, one shared critic features
+extractor as sb3 builds it) on a filled buffer, at the default sizes and at tiny ones
+(``TINY``: what is left is each framework's fixed cost per update).
+
+One JSON line per figure: ``learner_update``, with ``--profile`` ``learner_phases``, with ``--sb3``
+``learner_vs_sb3``.
 """
 from __future__ import annotations
 
@@ -216,6 +222,90 @@ def _calls_per_update(learner: "Learner") -> dict[str, tuple[float, float]]:
     return {f"{_short(file)}:{line}({fn})": (float(v[1]), v[3]) for (file, line, fn), v in pstats.Stats(profiler).stats.items()}
 
 
+# ------------------------------------------------------------------ stable-baselines3
+TINY = {"critic_hidden": [8, 8], "trunk_size": 8, "encoder_hidden": [4], "encoder_out": 4}  # overhead probe
+
+
+def sb3_model(n_units: int, n_joints: int, batch: int, sizes: dict, seed: int = 0):
+    """stable-baselines3's ``SAC`` with sms's network structure (:mod:`bench.sb3_throughput`), its replay
+    buffer filled with ``4 * batch`` random transitions of observations laid out like :func:`observation_spec`."""
+    import gymnasium
+    import numpy as np
+    from stable_baselines3 import SAC
+
+    from bench.sb3_throughput import sense_encoders_class
+
+    shapes = {**{k: (n_joints,) for k in JOINT_SENSES}, **{k: (n_units,) for k in MUSCLE_SENSES}, "target": (3,)}
+
+    class Spaces(gymnasium.Env):  # spaces only: the learner is timed on a filled buffer, never stepped
+        observation_space = gymnasium.spaces.Dict(
+            {k: gymnasium.spaces.Box(-np.inf, np.inf, s, np.float32) for k, s in shapes.items()})
+        action_space = gymnasium.spaces.Box(0.0, 1.0, (n_units,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return {k: np.zeros(s, np.float32) for k, s in shapes.items()}, {}
+
+        def step(self, action):
+            return self.reset()[0], 0.0, False, False, {}
+
+    hidden, trunk = sizes.get("encoder_hidden", [64])[0], [sizes.get("trunk_size", 256)] * 2
+    model = SAC("MultiInputPolicy", Spaces(), learning_rate=3e-4, buffer_size=4 * batch, learning_starts=0,
+                batch_size=batch, tau=0.005, gamma=0.99, ent_coef="auto_1.0", device="cpu", seed=seed, verbose=0,
+                policy_kwargs=dict(net_arch=dict(pi=trunk, qf=list(sizes.get("critic_hidden", [256, 256]))),
+                                   n_critics=2, features_extractor_class=sense_encoders_class(),
+                                   features_extractor_kwargs=dict(hidden=hidden, out=sizes.get("encoder_out", 64)),
+                                   share_features_extractor=False))
+    from stable_baselines3.common.logger import configure
+
+    model.set_logger(configure(None, []))  # train() records its losses: a logger that writes nowhere
+    rng = np.random.default_rng(seed)
+    for _ in range(4 * batch):
+        obs = {k: rng.standard_normal((1, *s)).astype(np.float32) for k, s in shapes.items()}
+        nxt = {k: rng.standard_normal((1, *s)).astype(np.float32) for k, s in shapes.items()}
+        model.replay_buffer.add(obs, nxt, rng.uniform(0, 1, (1, n_units)).astype(np.float32),
+                                rng.standard_normal(1).astype(np.float32), np.zeros(1), [{}])
+    return model
+
+
+class SB3Learner:
+    def __init__(self, model, batch: int, updates: int):
+        self.model, self.batch, self.updates = model, batch, updates
+
+    def block(self) -> float:
+        t0 = time.perf_counter()
+        self.model.train(gradient_steps=self.updates, batch_size=self.batch)
+        return time.perf_counter() - t0
+
+
+def sb3_figure(args) -> dict:
+    """One update of flat sms SAC against stable-baselines3's ``SAC.train`` at the same sizes, and at tiny
+    sizes (``TINY``: the compute is negligible, what is left is each framework's fixed cost per update)."""
+    import torch
+
+    from sms.modules import AgentConfig, make_agent
+
+    spec = observation_spec(args.units, args.joints)
+    blocks = {}
+    for name, sizes in (("", {}), ("tiny_", TINY)):
+        torch.manual_seed(args.seed)
+        agent = make_agent(spec, args.units, block_index(args.units, args.units), AgentConfig(**sizes))
+        blocks[f"{name}sms_flat"] = Learner(agent, replay_batch(spec, args.units, args.units, args.batch, args.seed),
+                                            args.updates).block
+        blocks[f"{name}sb3"] = SB3Learner(sb3_model(args.units, args.joints, args.batch, sizes, args.seed),
+                                          args.batch, args.updates).block
+    times = interleaved(blocks, args.reps)
+    t = {k: [1e3 * s / args.updates for s in v] for k, v in times.items()}
+    return {
+        "figure": "learner_vs_sb3",
+        "units": args.units, "joints": args.joints, "batch": args.batch, "updates": args.updates, "reps": args.reps,
+        "threads": torch.get_num_threads(), "tiny_sizes": TINY,
+        "stat": "median over interleaved repetitions of ms per update; ratios: median of per-repetition ratios",
+        "ms": {k: round(median(v), 3) for k, v in t.items()},
+        "sms_flat_over_sb3": round(paired_ratio(t["sms_flat"], t["sb3"]), 3),
+        "tiny_sms_flat_over_sb3": round(paired_ratio(t["tiny_sms_flat"], t["tiny_sb3"]), 3),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--units", type=int, default=63, help="N, muscle-tendon units (myoarm_r: 63)")
@@ -228,11 +318,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also time the phases of an update and list N functions hier_a05 calls more than flat")
+    p.add_argument("--sb3", action="store_true",
+                   help="also time flat sms SAC against stable-baselines3's SAC.train (same and tiny sizes)")
     args = p.parse_args(argv)
 
     import torch
 
     torch.set_num_threads(args.threads)
+    if args.sb3:
+        print(json.dumps(sb3_figure(args)), flush=True)
     learners = build_learners(args.units, args.groups, args.joints, args.batch, args.updates, args.seed)
     print(json.dumps(update_figure(learners, args)), flush=True)
     if args.profile:

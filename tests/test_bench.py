@@ -226,3 +226,16 @@ def test_parallel_env_uses_shared_buffers_only_with_a_core_to_spare(monkeypatch)
     env = T.parallel_env(2, T.EnvFactory("reach", seed=0), use_buffers=True)
     assert env._use_buffers is True
     env.close(raise_if_closed=False)
+
+
+def test_learner_against_stable_baselines3_prints_its_figure(capsys):
+    from bench import learner
+
+    figs = figures(capsys, learner.main, ["--units", "6", "--groups", "3", "--joints", "4", "--batch", "8",
+                                          "--updates", "1", "--reps", "1", "--sb3"])
+    f = figs["learner_vs_sb3"]
+    assert set(f["ms"]) == {"sms_flat", "sb3", "tiny_sms_flat", "tiny_sb3"} and all(v > 0 for v in f["ms"].values())
+    assert f["sms_flat_over_sb3"] > 0 and f["tiny_sms_flat_over_sb3"] > 0
+    model = learner.sb3_model(6, 4, 8, learner.TINY)
+    assert model.critic.features_extractor is not None and len(model.critic.q_networks) == 2
+    assert model.replay_buffer.size() == 32
