@@ -24,7 +24,8 @@ from sms.registry import cli_error
 #: the embedded default of ``python -m sms.train`` (no task given): both reach stages, 100 s each
 DEFAULT_OVERRIDES = ["+task=reach", "name=quickstart", "collector.max_seconds=100"]
 
-_GROUPS = ("task", "body", "grouping", "curriculum", "logger", "model/actor", "model/critic", "model/encoder")
+_GROUPS = ("task", "body", "grouping", "curriculum", "logger", "collector", "model/actor", "model/critic",
+           "model/encoder")
 
 
 #: the longest run directory name of a sweep spelled out in full (see :func:`sweep_subdir`)
