@@ -22,13 +22,13 @@ an update (loss forward, backward, optimiser steps, target update; interleaved a
 above, the first repetition a warm-up) and the N functions that ``hier_a05`` calls more
 often than ``flat`` (cProfile's exact counts), ranked by the profiled time of the extra calls.
 
-``--sb3``: first ``learner_vs_sb3``, flat sms SAC (K = N, A = 0) against stable-baselines3's
+``--sb3`` (instead of the figures above): ``learner_vs_sb3``, flat sms SAC (K = N, A = 0) against stable-baselines3's
 ``SAC.train`` (the networks of :mod:`bench.sb3_throughput`, one shared critic features
 extractor as sb3 builds it) on a filled buffer, at the default sizes and at tiny ones
 (``TINY``: what is left is each framework's fixed cost per update).
 
-One JSON line per figure: ``learner_update``, with ``--profile`` ``learner_phases``, with ``--sb3``
-``learner_vs_sb3``.
+One JSON line per figure: ``learner_update`` and, with ``--profile``, ``learner_phases``; with
+``--sb3`` only ``learner_vs_sb3``.
 """
 from __future__ import annotations
 
@@ -319,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also time the phases of an update and list N functions hier_a05 calls more than flat")
     p.add_argument("--sb3", action="store_true",
-                   help="also time flat sms SAC against stable-baselines3's SAC.train (same and tiny sizes)")
+                   help="instead: flat sms SAC against stable-baselines3's SAC.train (same and tiny sizes)")
     args = p.parse_args(argv)
 
     import torch
@@ -327,6 +327,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     if args.sb3:
         print(json.dumps(sb3_figure(args)), flush=True)
+        return
     learners = build_learners(args.units, args.groups, args.joints, args.batch, args.updates, args.seed)
     print(json.dumps(update_figure(learners, args)), flush=True)
     if args.profile:

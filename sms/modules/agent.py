@@ -103,13 +103,12 @@ class Agent:
         ``weight_decay`` applies to the networks, never to the temperatures.
         """
         opts = {
-            "actor": torch.optim.Adam(list(self.loss.actor_network_params.values(True, True)), lr=lr,
-                                      weight_decay=weight_decay),
-            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.values(True, True)),
-                                       lr=lr if critic_lr is None else critic_lr, weight_decay=weight_decay),
+            "actor": _adam(list(self.loss.actor_network_params.values(True, True)), lr=lr, weight_decay=weight_decay),
+            "critic": _adam(list(self.loss.qvalue_network_params.values(True, True)),
+                            lr=lr if critic_lr is None else critic_lr, weight_decay=weight_decay),
         }
         if isinstance(self.loss.log_alpha, torch.nn.Parameter):
-            opts["alpha"] = torch.optim.Adam([self.loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
+            opts["alpha"] = _adam([self.loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
         return opts
 
     def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer],
@@ -131,6 +130,16 @@ class Agent:
             opt.step()
         self.target_updater.step()
         return losses.detach()
+
+
+def _adam(params, **kwargs) -> torch.optim.Optimizer:
+    """Adam, fused (one kernel over all of an optimiser's tensors) where PyTorch has it for the parameters'
+    device (CPU and CUDA): the same update rule as the per-tensor loop, the optimiser phase of an update ~1.6x
+    faster on one CPU thread (see ``python -m bench.learner``); equal to it up to float rounding."""
+    try:
+        return torch.optim.Adam(params, fused=True, **kwargs)
+    except (RuntimeError, TypeError, ValueError):  # a device or dtype without the fused kernel
+        return torch.optim.Adam(params, **kwargs)
 
 
 def set_initial_excitation(net: HierarchicalActorNet, n_groups: int, excitation: float) -> None:
