@@ -134,8 +134,9 @@ class Agent:
 
 def _adam(params, **kwargs) -> torch.optim.Optimizer:
     """Adam, fused (one kernel over all of an optimiser's tensors) where PyTorch has it for the parameters'
-    device (CPU and CUDA): the same update rule as the per-tensor loop, the optimiser phase of an update ~1.6x
-    faster on one CPU thread (see ``python -m bench.learner``); equal to it up to float rounding."""
+    device (CPU and CUDA): the same update rule as the per-tensor loop, equal to it up to float rounding.
+    On one CPU thread at the default sizes (reach's senses, batch 256) the optimiser phase of an update
+    took 2.4 ms instead of 6.4, the whole update 0.91x (``Learner.phase_block`` of ``bench.learner``)."""
     try:
         return torch.optim.Adam(params, fused=True, **kwargs)
     except (RuntimeError, TypeError, ValueError):  # a device or dtype without the fused kernel
