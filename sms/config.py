@@ -141,7 +141,7 @@ class CheckpointConfig:
 @dataclasses.dataclass
 class TrainConfig:
     seed: int = 0  # seeds torch, numpy and the environments
-    device: str = "cpu"  # device of the learner (cpu, cuda)
+    device: str = "cpu"  # the learner's device (cpu, cuda, cuda:N): networks, updates, the collector's policy
     name: str = "default"  # experiment name: the run directory is runs/<task>/<name>
     run_dir: Optional[str] = None  # explicit run directory (overrides runs/<task>/<name>)
     body: BodyConfig = field(default_factory=BodyConfig)
@@ -164,10 +164,29 @@ def _bad(name: str, value: Any, rule: str) -> ValueError:
     return ValueError(f"{name} must be {rule}, got {value!r}")
 
 
+def _device_available(device: str) -> bool:
+    """Whether ``device`` names a torch device this machine has."""
+    import torch
+
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        return False
+    if d.type == "cpu":
+        return True
+    if d.type == "cuda":
+        return torch.cuda.is_available() and (d.index is None or d.index < torch.cuda.device_count())
+    return False
+
+
 def validate(cfg: TrainConfig) -> None:
     """Reject impossible values (a zero or negative budget, a batch larger than the buffer...) with one line."""
     checks: list[tuple[str, Any, bool, str]] = [
         ("seed", cfg.seed, cfg.seed >= 0, "0 or more"),
+        ("device", cfg.device, _device_available(cfg.device),
+         "cpu, or cuda / cuda:N when this machine has a CUDA GPU (torch.cuda.is_available())"),
+        ("device", cfg.device, cfg.collector.backend != "distributed" or str(cfg.device) == "cpu",
+         "cpu with collector=distributed (its workers copy the actor; a GPU learner needs collector=local)"),
         ("env.num_envs", cfg.env.num_envs, cfg.env.num_envs >= 1, "at least 1"),
         ("collector.total_frames", cfg.collector.total_frames, cfg.collector.total_frames >= 1, "at least 1"),
         ("collector.init_random_frames", cfg.collector.init_random_frames, cfg.collector.init_random_frames >= 0,

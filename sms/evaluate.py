@@ -99,7 +99,7 @@ def load_trained(run_dir: Path, stage: int | None = None):
     ck = latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
-    state = torch.load(ck / "state.pt", weights_only=False)
+    state = torch.load(ck / "state.pt", weights_only=False, map_location="cpu")
     curriculum = Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
     number = stage or state["stage"]
     try:

@@ -165,8 +165,9 @@ def make_agent(cfg: TrainConfig, env, grouping, input_samples: TensorDictBase | 
     )
     obs_spec = env.observation_spec["observation"]
     state_spec = env.observation_spec["state"] if "state" in env.observation_spec.keys() else None
+    # the learner on ``cfg.device`` (the standardizers are fitted on the CPU samples first, then moved)
     return _make_agent(obs_spec, env.n_units, group_index, agent_cfg, state_spec=state_spec,
-                       input_samples=input_samples)
+                       input_samples=input_samples, device=cfg.device)
 
 
 def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelabel,
@@ -213,12 +214,15 @@ class WarmupPolicy(torch.nn.Module):
 
         shape = td.batch_size
         self.random_frames -= max(1, shape.numel())
-        td.set(GROUP_ACTION_KEY, GROUP_LOW + (GROUP_HIGH - GROUP_LOW) * torch.rand(*shape, self.n_groups))
-        td.set(UNIT_ACTION_KEY, torch.rand(*shape, self.n_units) * 2 - 1)
+        dev = td.device  # the policy's device (the global CPU generator draws either way on the CPU)
+        td.set(GROUP_ACTION_KEY, GROUP_LOW + (GROUP_HIGH - GROUP_LOW) * torch.rand(*shape, self.n_groups).to(dev))
+        td.set(UNIT_ACTION_KEY, (torch.rand(*shape, self.n_units) * 2 - 1).to(dev))
         return self.agent.refinement(td)
 
 
 def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: int):
+    """TorchRL's collector: the envs step on the CPU, the policy runs on the learner's ``cfg.device``
+    (the collector moves observations there and actions back) and batches are stored on the CPU."""
     from torchrl.collectors import Collector
 
     return Collector(
@@ -228,6 +232,9 @@ def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: in
         total_frames=total_frames,
         max_frames_per_traj=cfg.collector.max_frames_per_traj,
         auto_register_policy_transforms=False,
+        env_device="cpu",
+        policy_device=cfg.device,
+        storing_device="cpu",
     )
 
 
@@ -460,6 +467,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
         random.seed(cfg.seed)
+        self.device = torch.device(cfg.device)  # the learner's: networks, losses, optimisers, sampled batches
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # Build one env to size the networks and to read the muscle names.
         probe_factory = make_env_factory(cfg, curriculum.stage(self.stages[0]), cfg.seed)
@@ -556,7 +564,7 @@ class Trainer:
             return ValueError(f"checkpoint {path} is unusable ({type(e).__name__}: {first[:200]})")
 
         try:
-            state = torch.load(path / "state.pt", weights_only=False)
+            state = torch.load(path / "state.pt", weights_only=False, map_location="cpu")
             saved, ours = state["grouping"].reshape(-1), self.grouping.group_index
         except Exception as e:  # noqa: BLE001 - unpickling a damaged file raises anything
             raise unusable(e) from None
@@ -609,7 +617,10 @@ class Trainer:
     # --------------------------------------------------------------- loop
     def update(self) -> dict[str, float]:
         """Sample a relabelled batch and make one update of actor, critics, temperatures and targets."""
-        losses = self.agent.update(self.buffer.sample(), self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm)
+        batch = self.buffer.sample()  # relabelled on the CPU, where the buffer lives
+        if batch.device != self.device:
+            batch = batch.to(self.device, non_blocking=True)
+        losses = self.agent.update(batch, self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm)
         self.updates += 1
         return {k: float(v.mean()) for k, v in losses.items() if v.numel() >= 1}
 

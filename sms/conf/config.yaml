@@ -13,7 +13,7 @@ defaults:
   - _self_
 
 seed: 0              # seeds torch, numpy and the environments
-device: cpu          # device of the learner (cpu, cuda)
+device: cpu          # the learner's device (cpu, cuda, cuda:N): networks, updates and the collector's policy; envs step on CPUs
 name: default        # experiment name: the run directory is runs/<task>/<name>
 run_dir: ${hydra:runtime.output_dir}  # where config, logs, checkpoints and replay buffer go
 
