@@ -8,6 +8,7 @@ Tests and notebooks build the same objects without Hydra.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from dataclasses import field
 from typing import Any, Optional
 
@@ -198,6 +199,9 @@ def validate(cfg: TrainConfig) -> None:
         ("collector.backend", cfg.collector.backend, cfg.collector.backend in COLLECTOR_BACKENDS,
          f"one of {', '.join(COLLECTOR_BACKENDS)}"),
         ("collector.workers", cfg.collector.workers, cfg.collector.workers >= 1, "at least 1"),
+        ("collector.launcher", cfg.collector.launcher, cfg.collector.backend != "distributed"
+         or cfg.collector.launcher != "submitit" or importlib.util.find_spec("submitit") is not None,
+         "mp, or submitit once the submitit package is installed (.venv/bin/pip install submitit)"),
         ("collector.frames_per_batch", cfg.collector.frames_per_batch,
          cfg.collector.backend != "distributed" or cfg.collector.frames_per_batch % cfg.collector.workers == 0,
          f"a multiple of collector.workers ({cfg.collector.workers}) with collector=distributed"),

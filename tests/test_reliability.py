@@ -503,6 +503,8 @@ BAD_OVERRIDES = [
     (["+task=reach", "logger=nope"], "unknown logger 'nope'; valid choices: csv"),
     (["+task=reach", "collector=ray"], "unknown collector 'ray'; valid choices: distributed, local"),
     (["+task=reach", "device=tpu"], "device must be cpu, or cuda / cuda:N when this machine has a CUDA GPU"),
+    (["+task=reach", "collector=distributed", "collector.launcher=submitit"],
+     "collector.launcher must be mp, or submitit once the submitit package is installed"),
     (["+task=reach", "body.name=/nope.xml"], "unknown body '/nope.xml'"),
     (["+task=reach", "+stage=9"], "stage 9 does not exist in the 'reach' curriculum; valid choices: 1, 2"),
     (["+task=reach", "optim.bogus=1"], "valid keys: utd_ratio, batch_size"),
