@@ -37,8 +37,11 @@ per-repetition differences to ``none`` (for ``reach``, ``none`` keeps the task's
 the N functions of most self time (cProfile inflates Python calls, so the split
 is an upper bound of the Python overhead).
 
+``--parts`` adds :func:`parts_figure`: each piece of Python work of a step (task hooks,
+observation updater, the bridge's conversion) timed alone, in microseconds.
+
 One JSON line per figure: ``env_step_overhead``, ``sense_cost`` and, with
-``--profile``, ``env_step_profile``.
+``--profile``, ``env_step_profile``, with ``--parts``, ``env_step_parts``.
 """
 from __future__ import annotations
 
@@ -428,6 +431,54 @@ def profile_figure(layers: "Layers", top: int, task: str) -> dict:
     }
 
 
+def parts_figure(layers: "Layers", task_name: str, calls: int = 200, reps: int = 5) -> dict:
+    """Microseconds of each piece of Python work in a control step, timed alone on the env's live state
+    (``calls`` calls per repetition, the fastest of ``reps``; this thread's CPU time).
+
+    ``task_before_step`` / ``task_after_step`` / ``task_reward``: the task's hooks (``after_step`` includes
+    the fault check and the termination test); ``step_outcome``: the bridge's reading of a timestep (with
+    ``success``); ``observation_updater``: composer's schedule, one update per substep and the read-out;
+    ``conversion``: the bridge's observation tensordict (its reset form, without reward and done).
+    """
+    from sms.envs.tasks.base import step_outcome
+
+    cenv, env = layers.cenv, layers.env
+    task, physics, rng = cenv.task, cenv.physics, cenv.random_state
+    updater = cenv._observation_updater
+    layers.snapshot.restore(layers.model, layers.data)
+    action = layers.actions[0]
+    timestep = cenv.step(action)
+    observation = updater.get_observation()
+    substeps = task.physics_steps_per_control_step
+
+    def observe():
+        updater.prepare_for_next_control_step()
+        for _ in range(substeps):
+            updater.update()
+        return updater.get_observation()
+
+    pieces = {
+        "task_before_step": lambda: task.before_step(physics, action, rng),
+        "task_after_step": lambda: task.after_step(physics, rng),
+        "task_reward": lambda: task.get_reward(physics),
+        "step_outcome": lambda: step_outcome(task, timestep, physics),
+        "observation_updater": observe,
+        "conversion": lambda: env._observation_td(observation, False),
+    }
+    us = {}
+    for name, fn in pieces.items():
+        fn()
+        best = float("inf")
+        for _ in range(reps):
+            t0 = time.thread_time()
+            for _ in range(calls):
+                fn()
+            best = min(best, (time.thread_time() - t0) / calls)
+        us[name] = round(1e6 * best, 2)
+    return {"figure": "env_step_parts", "body": task.walker.body, "task": task_name, "calls": calls, "reps": reps,
+            "stat": "fastest of reps, us per call, thread CPU time", "us": us, "total_us": round(sum(us.values()), 2)}
+
+
 def _package(file: str, name: str) -> str:
     if file == "~":  # a builtin: name like "<built-in method mujoco._functions.mj_step>"
         for pkg in ("mujoco", "torch", "numpy"):
@@ -459,6 +510,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--senses", default=None,
                    help="comma-separated senses of the per-sense figure (default: every one the body offers)")
     p.add_argument("--no-senses", action="store_true", help="skip the per-sense figure")
+    p.add_argument("--parts", action="store_true",
+                   help="also time each piece of Python work of a step alone (env_step_parts, us)")
     p.add_argument("--clock", default="cpu", choices=tuple(CLOCKS),
                    help="cpu: this thread's CPU time (default; robust on a shared machine), wall: perf_counter")
     p.add_argument("--profile", type=int, default=0, metavar="N",
@@ -479,6 +532,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(json.dumps(figure), flush=True)
     if args.profile:
         print(json.dumps(profile_figure(layers, args.profile, args.task)), flush=True)
+    if args.parts:
+        print(json.dumps(parts_figure(layers, args.task)), flush=True)
     layers.env.close()
     if not args.no_senses:
         senses = figure["senses"] if args.senses is None else [s for s in args.senses.split(",") if s]

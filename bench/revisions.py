@@ -12,9 +12,11 @@ the benchmark's own ratios (``torchrl_over_raw``: the env step over raw ``mj_ste
 the same physics) are measured side by side, so they can be compared across processes.
 
 One JSON line, figure ``revisions``: per revision (in the order given) the median over
-rounds of each ratio and time of the benchmark's ``--figure`` (default
-``env_step_overhead``), and ``*_vs_previous``: the ratio of those medians to the
-previous revision's (below 1: the change made that figure smaller).
+rounds of each number of the benchmark's ``--figure`` (default ``env_step_overhead``;
+one level of nesting flattened, e.g. ``us.conversion`` of ``env_step_parts``), and
+``*_vs_previous``: the ratio of those medians to the previous revision's (below 1: the
+change made that number smaller).  Each process's figure is also echoed to stderr as it
+arrives.
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ from pathlib import Path
 from typing import Sequence
 
 ROOT = Path(__file__).resolve().parent.parent
+#: numbers of a figure that are its settings, not measurements
+SETTINGS = {"steps", "reps", "calls", "substeps", "n_units", "units", "joints", "batch", "updates", "threads",
+            "seed", "max_trajectory_gap", "blocks_with_episode_end"}
 
 
 def _git(*args: str) -> str:
@@ -60,6 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             resolved[rev] = _git("rev-parse", "--short", rev)
         except subprocess.CalledProcessError:
             p.error(f"unknown git revision {rev!r}")
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a killed run still removes its worktrees
     tmp = Path(tempfile.mkdtemp(prefix="sms_revisions_"))
     trees: dict[str, Path] = {}
     try:
@@ -89,14 +97,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                         record = json.loads(line)
                         if record.get("figure") == args.figure:
                             records[rev].append(record)
+                            print(f"[revisions] {rev}: {json.dumps(record)}", file=sys.stderr, flush=True)
     finally:
         for rev, tree in trees.items():
             if tree != ROOT:
                 subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         shutil.rmtree(tmp, ignore_errors=True)
-    keys = sorted({k for recs in records.values() for r in recs for k, v in r.items()
-                   if isinstance(v, (int, float)) and not isinstance(v, bool) and (k.endswith("_ms") or "_over_" in k)})
+    def numbers(record: dict) -> dict:  # numeric leaves, one level of nesting flattened ("us.conversion")
+        out = {}
+        for k, v in record.items():
+            items = v.items() if isinstance(v, dict) else [(None, v)]
+            for sub, x in items:
+                if isinstance(x, (int, float)) and not isinstance(x, bool) and k not in SETTINGS:
+                    out[k if sub is None else f"{k}.{sub}"] = x
+        return out
+
+    records = {rev: [numbers(r) for r in recs] for rev, recs in records.items()}
+    keys = sorted({k for recs in records.values() for r in recs for k in r})
     rows, previous = [], None
     for rev in revs:
         med = {k: round(statistics.median(r[k] for r in records[rev] if k in r), 4)

@@ -48,7 +48,10 @@ def test_env_overhead_walk_runs_the_walk_task_with_every_non_vision_sense(capsys
     from bench import env_overhead
 
     figs = figures(capsys, env_overhead.main, ["--task", "walk", "--body", "myolegs", "--steps", "2", "--reps", "1",
-                                               "--no-senses", "--clock", "wall"])
+                                               "--no-senses", "--clock", "wall", "--parts"])
+    parts = figs["env_step_parts"]
+    assert set(parts["us"]) == {"task_before_step", "task_after_step", "task_reward", "step_outcome",
+                                "observation_updater", "conversion"} and all(v > 0 for v in parts["us"].values())
     o = figs["env_step_overhead"]
     assert (o["task"], o["body"], o["n_units"], o["clock"]) == ("walk", "myolegs", 80, "wall")
     assert {"joint_acc", "joint_pos", "muscle_force", "touch"} <= set(o["senses"])
