@@ -34,10 +34,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from typing import Sequence
 
-from bench.env_overhead import interleaved, median, paired_ratio
+from bench.env_overhead import CLOCKS, _clock, clock, interleaved, median, paired_ratio, set_clock
 
 JOINT_SENSES = ("joint_pos", "joint_vel")
 MUSCLE_SENSES = ("muscle_length", "muscle_velocity", "muscle_force", "muscle_activation")
@@ -95,19 +94,19 @@ class Learner:
         acc = dict.fromkeys(PHASES, 0.0)
         for _ in range(self.updates):
             batch = self.batch.clone()
-            t0 = time.perf_counter()
+            t0 = clock()
             losses = loss(batch)
-            t1 = time.perf_counter()
+            t1 = clock()
             total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
             total.backward()
-            t2 = time.perf_counter()
+            t2 = clock()
             for opt in optimizers:
                 opt.step()
-            t3 = time.perf_counter()
+            t3 = clock()
             updater.step()
-            t4 = time.perf_counter()
+            t4 = clock()
             for ph, dt in zip(PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
                 acc[ph] += dt
         self.phases.append(acc)
@@ -118,9 +117,9 @@ class Learner:
         total = 0.0
         for _ in range(self.updates):
             batch = self.batch.clone()
-            t0 = time.perf_counter()
+            t0 = clock()
             self.agent.update(batch, self.optimizers)
-            total += time.perf_counter() - t0
+            total += clock() - t0
         return total
 
 
@@ -166,6 +165,7 @@ def update_figure(learners: dict, args) -> dict:
         "updates": args.updates,
         "reps": args.reps,
         "threads": torch.get_num_threads(),
+        "clock": _clock[0],
         "stat": "median over interleaved repetitions; ratios: median of per-repetition ratios; *_min: fastest",
         "ms": {k: round(median(v), 3) for k, v in t.items()},
         "ms_min": {k: round(min(v), 3) for k, v in t.items()},
@@ -272,9 +272,9 @@ class SB3Learner:
         self.model, self.batch, self.updates = model, batch, updates
 
     def block(self) -> float:
-        t0 = time.perf_counter()
+        t0 = clock()
         self.model.train(gradient_steps=self.updates, batch_size=self.batch)
-        return time.perf_counter() - t0
+        return clock() - t0
 
 
 def sb3_figure(args) -> dict:
@@ -298,7 +298,7 @@ def sb3_figure(args) -> dict:
     return {
         "figure": "learner_vs_sb3",
         "units": args.units, "joints": args.joints, "batch": args.batch, "updates": args.updates, "reps": args.reps,
-        "threads": torch.get_num_threads(), "tiny_sizes": TINY,
+        "threads": torch.get_num_threads(), "clock": _clock[0], "tiny_sizes": TINY,
         "stat": "median over interleaved repetitions of ms per update; ratios: median of per-repetition ratios",
         "ms": {k: round(median(v), 3) for k, v in t.items()},
         "sms_flat_over_sb3": round(paired_ratio(t["sms_flat"], t["sb3"]), 3),
@@ -318,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also time the phases of an update and list N functions hier_a05 calls more than flat")
+    p.add_argument("--clock", default="cpu", choices=tuple(CLOCKS),
+                   help="cpu: this thread's CPU time (default; one torch thread), wall: perf_counter")
     p.add_argument("--sb3", action="store_true",
                    help="instead: flat sms SAC against stable-baselines3's SAC.train (same and tiny sizes)")
     args = p.parse_args(argv)
@@ -325,6 +327,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    set_clock(args.clock if args.threads == 1 else "wall")  # a thread's CPU time misses the other threads' work
     if args.sb3:
         print(json.dumps(sb3_figure(args)), flush=True)
         return
