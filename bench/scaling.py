@@ -8,8 +8,7 @@
   driven by random excitations as a collector would (``rand_action`` then
   ``step_and_maybe_reset``; episodes end and reset as usual).  An env step of the
   parallel env counts as 2 frames.  Target on 2 cores: ``parallel / single >= 1.8``.
-  ``make_env`` picks the transport (:func:`sms.envs.torchrl.parallel_env`: shared-memory
-  buffers only with a core to spare for the parent, else pipes; ``parallel_transport``).
+  ``make_env`` uses TorchRL's default transport (shared-memory buffers; ``parallel_transport``).
   Diagnostics: both transports explicitly, ``ParallelEnv(use_buffers=True)`` (the parent
   spin-polls shared-memory flags for the workers' answers) and ``use_buffers=False``
   (workers answer through pipes, which the parent blocks on); the CPU seconds per wall

@@ -96,7 +96,7 @@ def with_vision(env, visual_encoder):
 def make_train_env(cfg: TrainConfig, factory: EnvFactory, visual_encoder=None):
     from torchrl.envs import Compose, RewardSum, SerialEnv, StepCounter, TransformedEnv
 
-    if cfg.env.num_envs > 1:  # worker processes: shared-memory buffers or pipes by the cores (parallel_env)
+    if cfg.env.num_envs > 1:  # worker processes (parallel_env: the transport, TorchRL's default)
         n = cfg.env.num_envs
         base = parallel_env(n, factory) if cfg.env.parallel else SerialEnv(n, factory)
     else:

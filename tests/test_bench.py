@@ -215,20 +215,15 @@ def test_bench_all_collects_the_json_lines(tmp_path, capsys):
     assert all(v > 0 for v in records[0]["ms"].values())
 
 
-def test_parallel_env_uses_shared_buffers_only_with_a_core_to_spare(monkeypatch):
-    """TorchRL's parent spin-polls shared-memory flags: on as many cores as workers it takes their CPU time."""
+def test_parallel_env_transport_is_torchrls_default_unless_asked():
     from sms.envs import torchrl as T
 
-    for cpus, buffers in ((2, False), (3, True)):
-        monkeypatch.setattr(T, "available_cpus", lambda cpus=cpus: cpus)
-        env = T.parallel_env(2, T.EnvFactory("reach", seed=0))
+    for asked, buffers in ((None, True), (False, False), (True, True)):
+        env = T.parallel_env(2, T.EnvFactory("reach", seed=0), use_buffers=asked)
         try:
             assert env._use_buffers is buffers
         finally:
             env.close(raise_if_closed=False)
-    env = T.parallel_env(2, T.EnvFactory("reach", seed=0), use_buffers=True)
-    assert env._use_buffers is True
-    env.close(raise_if_closed=False)
 
 
 def test_learner_against_stable_baselines3_prints_its_figure(capsys):

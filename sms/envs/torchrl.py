@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
 from typing import Any, Mapping
 
 import numpy as np
@@ -295,27 +294,19 @@ def _tensordict(groups: Mapping[str, Any], device) -> TensorDict:
                batch_size=batch, device=dev)
 
 
-def available_cpus() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
 def parallel_env(num_envs: int, factory: EnvFactory, use_buffers: bool | None = None) -> ParallelEnv:
     """A ``ParallelEnv`` of ``num_envs`` worker processes, each running ``factory()``.
 
-    ``use_buffers=None`` picks the transport: shared-memory buffers when the machine has a
-    core for the parent beyond the workers' (TorchRL's parent then spin-polls shared flags
-    for the workers' answers: it keeps one core busy while they step), otherwise pipes
-    (``use_buffers=False``), on which the parent blocks, leaving the cores to the workers.
-    On 2 shared cores with 2 workers the spinning parent took the workers' CPU time:
-    ``python -m bench.scaling`` measured 0.55x the frames/s of one env with buffers and
-    1.07x with pipes in the same run.  The data are the same either way.
+    ``use_buffers``: the transport of the workers' answers, shared-memory buffers (TorchRL's
+    default, ``None`` or ``True``: the parent spin-polls shared flags, keeping one core busy
+    while the workers step) or pipes (``False``: the parent blocks on them; every step's
+    tensordict is pickled).  Neither won on the shared 2-core machine: ``python -m
+    bench.scaling`` measured 0.55x one env's frames/s with buffers and 1.07x with pipes at a
+    load average of 7, then 0.60x and 0.44x at 4.5 (reach: a step of ~1-2 ms, where the
+    lockstep round trip of each step costs as much as the step).  The data are the same either way.
     """
     if use_buffers is None:
-        use_buffers = available_cpus() > num_envs
+        return ParallelEnv(num_envs, factory)
     return ParallelEnv(num_envs, factory, use_buffers=use_buffers)
 
 
@@ -332,7 +323,7 @@ def make_env(
     """A seeded TorchRL env for ``task`` at curriculum ``stage`` (1-based) on ``body``.
 
     ``num_envs > 1`` gives a ``ParallelEnv`` (one process per env; ``parallel=False``
-    gives a ``SerialEnv``; see :func:`parallel_env` for the transport). ``overrides`` are task
+    gives a ``SerialEnv``; :func:`parallel_env`). ``overrides`` are task
     options (e.g. ``time_limit``).
     """
     factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides), device=device)
