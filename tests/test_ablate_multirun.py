@@ -106,27 +106,12 @@ def test_ablate_cli_bad_input_one_line_exit_2(tmp_path, make, needle):
     assert not list(tmp_path.glob("ablation*"))
 
 
-def test_notebook_shows_groups_and_the_ablation_of_the_sweep(sweep, tmp_path):
-    import nbformat
-    from nbclient import NotebookClient
-
+def test_notebook_shows_groups_and_the_ablation_of_the_sweep(sweep, tmp_path, run_notebook):
     cwd, _ = sweep
     root = cwd / "multirun" / "reach" / "abl"
-    nb = nbformat.read(__import__("pathlib").Path(__file__).resolve().parent.parent / "notebooks" / "grouping.ipynb",
-                       as_version=4)
-    env = {"SMS_SWEEP_DIR": str(root), "SMS_OUT": str(tmp_path / "nb"), "SMS_BODY": "myoarm_r",
-           "SMS_GROUPING": "dynsyn", "SMS_K": "8", "SMS_GROUPING_ARGS": "frames=300 window=50 seeds=2",
-           "SMS_CACHE_DIR": str(tmp_path / "cache"), "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)  # the kernel inherits the parameters
-    try:
-        NotebookClient(nb, timeout=600, kernel_name="python3").execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    nb = run_notebook("grouping", {
+        "SMS_SWEEP_DIR": str(root), "SMS_OUT": str(tmp_path / "nb"), "SMS_BODY": "myoarm_r", "SMS_GROUPING": "dynsyn",
+        "SMS_K": "8", "SMS_GROUPING_ARGS": "frames=300 window=50 seeds=2", "SMS_CACHE_DIR": str(tmp_path / "cache")})
     shown = json.loads((tmp_path / "nb" / "grouping_notebook.json").read_text())
     assert shown["k"] == 8 and len(shown["sizes"]) == 8 and sum(shown["sizes"]) == 63
     assert sorted(u for units in shown["groups"].values() for u in units) == sorted(

@@ -4,7 +4,6 @@ import math
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -248,7 +247,7 @@ def test_evaluation_of_a_reference_replay_measures_zero_error(bike_env, tmp_path
     assert dev["mean"].shape == (36, len(task.reference.keypoint_names), 3)
 
 
-def test_train_runs_every_stage_to_the_update_step(tmp_path):
+def test_train_runs_every_stage_to_the_update_step(tmp_path, run_notebook):
     tiny = ["+task=bike", "collector.init_random_frames=20", "collector.frames_per_batch=20", "optim.batch_size=8",
             "optim.utd_ratio=0.1", "replay_buffer.size=1000", "logger.log_interval=20",
             "logger.progress_bar=false", "checkpoint.interval=1000", "checkpoint.save_buffer=false",
@@ -276,22 +275,7 @@ def test_train_runs_every_stage_to_the_update_step(tmp_path):
     assert (tmp_path / "run" / "bike_cycle.png").is_file()
     assert (tmp_path / "run" / "episode.mp4").stat().st_size > 1000
     # the notebook shows the same measures from the run directory
-    import nbformat
-    from nbclient import NotebookClient
-
-    nb = nbformat.read(Path(__file__).resolve().parent.parent / "notebooks" / "bike.ipynb", as_version=4)
-    params = {"SMS_RUN_DIR": str(tmp_path / "run"), "SMS_EPISODES": "2", "SMS_OUT": str(tmp_path / "nb"),
-              "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
-    old = {k: os.environ.get(k) for k in params}
-    os.environ.update(params)  # the kernel inherits the parameters
-    try:
-        NotebookClient(nb, timeout=600, kernel_name="python3").execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    run_notebook("bike", {"SMS_RUN_DIR": str(tmp_path / "run"), "SMS_EPISODES": "2", "SMS_OUT": str(tmp_path / "nb")})
     nb_metrics = json.loads((tmp_path / "nb" / "bike_metrics.json").read_text())
     assert nb_metrics["trials"] == 2 and nb_metrics["max_tracking_error_cm"]["mean"] > 0
     assert "right_peak_crank_deg" in nb_metrics["pedal_force_n"]

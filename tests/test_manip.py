@@ -324,27 +324,13 @@ def test_evaluate_loads_a_vision_trained_run(trained_run):
     assert set(result["reward_terms"]) >= {"position", "grasp", "gaze"}
 
 
-def test_notebook_shows_the_fig5_measures_of_a_tiny_run(trained_run, tmp_path):
+def test_notebook_shows_the_fig5_measures_of_a_tiny_run(trained_run, tmp_path, run_notebook):
     import json
     import os
 
-    import nbformat
-    from nbclient import NotebookClient
-
     run, res = trained_run
     assert res.returncode == 0, res.stderr[-3000:]
-    nb = nbformat.read(Path(__file__).resolve().parent.parent / "notebooks" / "manip.ipynb", as_version=4)
-    env = {"SMS_RUN_DIR": str(run), "SMS_EPISODES": "2", "SMS_OUT": str(tmp_path), "MUJOCO_GL": "egl"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)  # the kernel inherits the parameters
-    try:
-        NotebookClient(nb, timeout=600, kernel_name="python3").execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    run_notebook("manip", {"SMS_RUN_DIR": str(run), "SMS_EPISODES": "2", "SMS_OUT": str(tmp_path)})
     metrics = json.loads((tmp_path / "manip_metrics.json").read_text())
     assert metrics["trials"] == 2 and np.isfinite(metrics["translation_cm"]["mean"])
     assert np.isfinite(metrics["fixation_offset_cm"]["mean"])  # the full body has eyes

@@ -220,7 +220,7 @@ TINY_WALK = [
 ]
 
 
-def test_train_runs_all_stages_then_evaluates(tmp_path):
+def test_train_runs_all_stages_then_evaluates(tmp_path, run_notebook):
     run = tmp_path / "run"
     res = _run(["-m", "sms.train", *TINY_WALK, f"run_dir={run}"], cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -235,22 +235,7 @@ def test_train_runs_all_stages_then_evaluates(tmp_path):
     assert "speed_m_s" in metrics["task_metrics"] and "joint_rmse_deg" in metrics["task_metrics"]
     assert (run / "walk_joint_angles.png").is_file() and (run / "episode.mp4").is_file()
     # the notebook shows the same results from the run directory
-    import nbformat
-    from nbclient import NotebookClient
-
-    nb = nbformat.read(ROOT / "notebooks" / "walk.ipynb", as_version=4)
-    env = {"SMS_RUN_DIR": str(run), "SMS_EPISODES": "1", "SMS_OUT": str(tmp_path / "nb"), "MUJOCO_GL": "egl",
-           "OMP_NUM_THREADS": "1"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)  # the kernel inherits the parameters
-    try:
-        NotebookClient(nb, timeout=600, kernel_name="python3").execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    run_notebook("walk", {"SMS_RUN_DIR": str(run), "SMS_EPISODES": "1", "SMS_OUT": str(tmp_path / "nb")})
     nb_metrics = json.loads((tmp_path / "nb" / "walk_metrics.json").read_text())
     assert nb_metrics["episodes"] == 1 and "knee" in nb_metrics["joint_rmse_deg"]
     assert (tmp_path / "nb" / "walk_emg.png").is_file()
