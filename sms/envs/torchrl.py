@@ -305,9 +305,7 @@ def parallel_env(num_envs: int, factory: EnvFactory, use_buffers: bool | None = 
     load average of 7, then 0.60x and 0.44x at 4.5 (reach: a step of ~1-2 ms, where the
     lockstep round trip of each step costs as much as the step).  The data are the same either way.
     """
-    if use_buffers is None:
-        return ParallelEnv(num_envs, factory)
-    return ParallelEnv(num_envs, factory, use_buffers=use_buffers)
+    return ParallelEnv(num_envs, factory, use_buffers=use_buffers)  # None: TorchRL's own default
 
 
 def make_env(
