@@ -18,5 +18,6 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-# (the optional loggers too, so that their tests run: `pip install '.[tensorboard]'` / `'.[wandb]'` elsewhere)
-.venv/bin/python -m pip install -q -e '.[test,bench,tensorboard,wandb]'
+# (the optional loggers and the MuJoCo Warp backend too, so that their tests run: `pip install '.[tensorboard]'`,
+# `'.[wandb]'`, `'.[warp]'` elsewhere)
+.venv/bin/python -m pip install -q -e '.[test,bench,tensorboard,wandb,warp]'

@@ -131,6 +131,11 @@ class SensorReadings(base.Observable):
         self._sensors = list(sensors)
         super().__init__(update_interval, buffer_size, delay, aggregator, corruptor)
 
+    @property
+    def sensors(self) -> list:
+        """The parts read, in order: ``<sensor>`` elements and :class:`~sms.envs.walker.WorldFrameSensor`\\ s."""
+        return list(self._sensors)
+
     def _callable(self, physics):
         walker, sensors = self._walker, self._sensors
 

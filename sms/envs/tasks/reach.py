@@ -65,6 +65,16 @@ class Reach(SMSTask):
     def task_observables(self):
         return self._task_observables
 
+    @property
+    def fingertip(self):
+        """The fingertip site (mjcf element)."""
+        return self._tip
+
+    @property
+    def target_position(self) -> np.ndarray:
+        """This episode's target (world frame, m)."""
+        return self._target_pos.copy()
+
     def after_compile(self, physics, random_state):
         # The passive rest pose: settle from the reference pose with zero excitation.
         with physics.reset_context():

@@ -121,6 +121,26 @@ class Walk(SMSTask):
         return self._pelvis
 
     @property
+    def keypoint_reference_index(self) -> np.ndarray:
+        """Row of each of :attr:`keypoint_sites` in the reference's keypoints."""
+        return self._kp_index.copy()
+
+    @property
+    def tracked_joints(self) -> list:
+        """The joints whose angles the ``joint_pose`` term tracks (the non-critical ones left out)."""
+        return list(self._tracked_joints)
+
+    @property
+    def tracked_reference_index(self) -> np.ndarray:
+        """Column of each of :attr:`tracked_joints` in the reference's ``qpos``."""
+        return np.asarray(self._tracked_ref_idx).copy()
+
+    @property
+    def upright_bodies(self) -> tuple[list, np.ndarray]:
+        """The bodies of the ``upright`` term and each one's up axis in its own frame (``(B, 3)``)."""
+        return list(self._upright_bodies), self._up_local.copy()
+
+    @property
     def task_observables(self):
         return self._task_observables
 

@@ -1,0 +1,288 @@
+"""A TorchRL env of ``num_worlds`` bodies stepped at once by MuJoCo Warp, with the composer backend's keys.
+
+:class:`WarpEnv` is built around one *template*: the task's composer env (:class:`~sms.envs.torchrl.EnvFactory`,
+the same recipe the composer backend uses), compiled and reset once.  From it come
+
+* the model put on the warp device (after the task's ``after_compile`` changes, e.g. walk's joint ranges);
+* every spec: the template's ``ComposerEnv`` specs, expanded to ``batch_size=[num_worlds]``, so observation,
+  state, reward-term, reward-input, info and action keys, shapes and dtypes are the composer backend's;
+* the senses (:mod:`sms.envs.warp.senses`: the walker's index arrays) and the task's measurements
+  (:mod:`sms.envs.warp.tasks`); the reward terms, failure and success are the task's
+  :class:`~sms.envs.rewards.RewardKernel` on the batch, with the stage's weights and constraints;
+* each world's initial state: a reset of world ``i`` runs the composer task's own ``initialize_episode``
+  (reference phase, target, scene layout, crank phase) on the template with world ``i``'s random stream
+  (``numpy.random.RandomState(seed + i)``: world ``i`` starts its episodes as a composer env seeded
+  ``seed + i`` does) and copies the resulting MuJoCo state into world ``i``.  Resets run on the host, one
+  world at a time; steps are batched.
+
+A step: the excitations (``(num_worlds, n_units)``; NaN and -inf become 0, +inf 1, then clipped to [0, 1] as
+:meth:`~sms.envs.tasks.base.SMSTask.before_step` does) are the controls of every substep
+(:meth:`~sms.envs.warp.physics.WarpPhysics.step`).  A world with a non-finite excitation, a non-finite state
+or an overflowing contact/constraint capacity has that step's fault (``("info", "fault")``, the composer
+codes): reward, terms, inputs and success 0, observations sanitised, truncated; the other worlds go on.
+A failure (the kernel's ``failed``) terminates; the time limit (composer's test on the accumulated
+``float64`` physics time) truncates.  Not available yet: the eyes (``vision_*``), a reference policy, and
+snapshots (``get_state``).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import EnvBase
+
+from sms import compat
+from sms.envs.tasks.base import FAULTS
+from sms.envs.torchrl import EnvFactory
+from sms.envs.warp.physics import STATE_FIELDS, WarpPhysics, require_warp, state_of
+from sms.envs.warp.senses import SensePipeline, SenseReader
+from sms.envs.warp.tasks import BATCHED_TASKS
+
+_FAULT_CODE = {reason: 1 + i for i, reason in enumerate(FAULTS)}
+
+
+class WarpEnv(EnvBase):
+    """``num_worlds`` worlds of one task and stage on MuJoCo Warp (see the module docstring).
+
+    ``factory``: the composer recipe of the task (its ``seed`` is the env's; world ``i`` draws from
+    ``seed + i``); ``device``: where the physics and every tensor live (``cpu`` or ``cuda[:N]``).
+    """
+
+    batch_locked = True
+
+    def __init__(self, factory: EnvFactory, num_worlds: int, device: str | torch.device = "cpu",
+                 nconmax: int | None = None, njmax: int | None = None):
+        if int(num_worlds) < 1:
+            raise ValueError(f"env.num_worlds must be at least 1, got {num_worlds}")
+        require_warp()
+        if factory.task not in BATCHED_TASKS:
+            raise ValueError(f"task {factory.task!r} is not available on env.backend=warp yet; valid choices: "
+                             f"{', '.join(BATCHED_TASKS.names())}")
+        n = int(num_worlds)
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        self.num_worlds = n
+        self.task_name = factory.task
+        self._seed = int(factory.seed)
+        self._template = factory()  # a ComposerEnv: specs, resets, constants
+        self._cenv = self._template.composer_env
+        self._cenv.reset()
+        task, cphysics = self._template.task, self._template.physics
+        self._task = task
+        for name, observable in task.walker.observables.senses.items():
+            if observable.enabled and name.startswith("vision_"):
+                raise NotImplementedError(
+                    f"the eyes ({name}) are not available on env.backend=warp yet: turn vision off "
+                    f"(body.senses.{name}.enabled=false) or use env.backend=composer")
+        self.physics = WarpPhysics(cphysics.model.ptr, n, self.device, mjdata=cphysics.data.ptr,
+                                   nconmax=nconmax, njmax=njmax)
+        self.substeps = int(task.physics_steps_per_control_step)
+        self._time_limit = compat.time_limit(self._cenv)
+        self._excitation_key = self._template._excitation_key
+        self.n_units = self._template.n_units
+        self._batched = BATCHED_TASKS.get(factory.task)(task, cphysics, n, self.device)
+        self._kernel = task.kernel
+        self._constraints = dict(task.constraints)
+        self._weights = dict(task.reward_weights)
+        self._terms = list(task.reward_terms)
+        self._inputs = dict(self._kernel.inputs())
+        self._gen = torch.Generator(device=self.device)
+        self._gen.manual_seed(self._seed)
+        self._streams = [np.random.RandomState(self._seed + i) for i in range(n)]
+        self._build_observers(cphysics)
+        self._make_specs()
+        self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
+        self._time = torch.zeros(n, dtype=torch.float64, device=self.device)
+        self._last: TensorDictBase | None = None
+        self.fault_counts: dict[str, int] = dict.fromkeys(FAULTS, 0)
+
+    # ------------------------------------------------------------------ specs
+    @property
+    def task(self):
+        """The template composer task (its constants and stage parameters; not any world's state)."""
+        return self._task
+
+    def _make_specs(self) -> None:
+        t = self._template
+        n = self.num_worlds
+        self.observation_spec = t.observation_spec.expand(n).clone().to(self.device)
+        self.full_action_spec = t.full_action_spec.expand(n).clone().to(self.device)
+        self.full_reward_spec = t.full_reward_spec.expand(n).clone().to(self.device)
+        self.full_done_spec = t.full_done_spec.expand(n).clone().to(self.device)
+        self._tracking = ("info", "tracking_error") in self.observation_spec.keys(include_nested=True)
+
+    def _build_observers(self, cphysics) -> None:
+        """The reader of every observation of the template, keyed by its composer name."""
+        walker = self._task.walker
+        senses = walker.observables.senses
+        readers, self._obs_keys = {}, []
+        for name, key, dtype, shape in self._template._obs_map:
+            sense = name.split("/")[-1]
+            if name.startswith(f"{walker.mjcf_model.model}/") and sense in senses:
+                readers[sense] = SenseReader(sense, senses[sense], cphysics, shape, self.device)
+                self._obs_keys.append((name, key, shape, sense))
+            else:
+                self._obs_keys.append((name, key, shape, None))
+        self._senses = SensePipeline(readers, walker.factory.senses, self.num_worlds, self.device, self._gen)
+
+    # ------------------------------------------------------------- stepping
+    def _view(self, name: str) -> torch.Tensor:
+        return self.physics.view(name)
+
+    def _observe(self, worlds: torch.Tensor | None) -> dict[tuple[str, str], torch.Tensor]:
+        senses = self._senses.observe(self._view, self._steps, worlds)
+        task_obs = self._batched.observables(self._view)
+        out = {}
+        for name, key, shape, sense in self._obs_keys:
+            value = senses[sense] if sense is not None else task_obs[name]
+            out[key] = value.to(torch.float32).reshape(self.num_worlds, *shape)
+        return out
+
+    def _assemble(self, obs, inputs, terms, reward, success, code, terminated, truncated, tracking):
+        n = self.num_worlds
+        bad = code != 0
+        groups: dict[str, Any] = {}
+        for (group, sense), value in obs.items():  # non-finite entries -> 0, as the composer bridge does
+            groups.setdefault(group, {})[sense] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
+        if self._inputs:
+            groups["reward_inputs"] = {k: inputs[k].to(torch.float32).reshape(n, -1) for k in self._inputs}
+        if self._terms:
+            groups["reward_terms"] = {k: terms[k].to(torch.float32).reshape(n, 1) for k in self._terms}
+        groups["terminated"] = terminated.reshape(n, 1)
+        groups["truncated"] = truncated.reshape(n, 1)
+        groups["done"] = (terminated | truncated).reshape(n, 1)
+        if reward is not None:
+            groups["reward"] = reward.to(torch.float32).reshape(n, 1)
+        info = {"success": success.to(torch.float32).reshape(n, 1), "fault": code.reshape(n, 1)}
+        if self._tracking:
+            err = tracking if tracking is not None else torch.zeros(n, device=self.device)
+            err = torch.where(bad | ~torch.isfinite(err), torch.zeros_like(err), err)
+            info["tracking_error"] = err.to(torch.float32).reshape(n, 1)
+        groups["info"] = info
+        return TensorDict(groups, batch_size=self.batch_size, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n = self.num_worlds
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n).to(self.device)
+        if mask is None or self._last is None:
+            mask = torch.ones(n, dtype=torch.bool, device=self.device)
+        self.physics.reset_worlds(mask)
+        for i in torch.nonzero(mask).squeeze(-1).tolist():
+            self._reset_world(i)
+        self.physics.after_reset()
+        self._steps[mask] = 0
+        obs = self._observe(mask)
+        zeros = torch.zeros(n, dtype=torch.float64, device=self.device)
+        inputs = {k: torch.zeros(n, s, device=self.device) for k, s in self._inputs.items()}
+        terms = {k: zeros for k in self._terms}
+        code = torch.zeros(n, dtype=torch.int64, device=self.device)
+        no = torch.zeros(n, dtype=torch.bool, device=self.device)
+        tracking = self._batched.tracking_error(self._view)
+        fresh = self._assemble(obs, inputs, terms, None, zeros, code, no, no, tracking)
+        if self._last is not None and not bool(mask.all()):
+            keep = self._last.select(*fresh.keys(include_nested=True, leaves_only=True))
+            m = mask.reshape(n, 1)
+            fresh = fresh.apply(lambda new, old: torch.where(m.reshape(n, *([1] * (new.dim() - 1))), new, old), keep)
+        self._last = fresh
+        return fresh.clone()
+
+    def _reset_world(self, i: int) -> None:
+        """World ``i``'s next episode: the composer task's reset with world ``i``'s random stream, copied over."""
+        rs = self._cenv.random_state
+        rs.set_state(self._streams[i].get_state())
+        self._cenv.reset()
+        self._streams[i].set_state(rs.get_state())
+        cdata = self._template.physics.data.ptr
+        state = state_of(cdata)
+        for field in STATE_FIELDS:
+            if field not in state or state[field].size == 0:
+                continue
+            view = self._view(field)
+            view[i] = torch.as_tensor(state[field].reshape(view[i].shape), dtype=view.dtype, device=self.device)
+        self._view("time")[i] = state["time"]
+        self._time[i] = state["time"]
+        self.physics.clear_overflow()
+        self._batched.capture(i, self._task, self._template.physics)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n = self.num_worlds
+        action = tensordict.get(self._excitation_key).to(self.device, torch.float64).reshape(n, self.n_units)
+        bad_action = ~torch.isfinite(action).all(-1)
+        ctrl = torch.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0).clamp(0.0, 1.0)
+        ctrl_view = self._view("ctrl")
+        ctrl_view[:] = ctrl.to(ctrl_view.dtype)
+        self.physics.clear_overflow()
+        self.physics.step(self.substeps, self._batched.substep_hook(self.physics))
+        for _ in range(self.substeps):  # composer's clock: float64, one timestep per substep
+            self._time += self.physics.timestep
+        self._steps += 1
+        self._batched.after_step()
+        code = self._faults(bad_action)
+        ok = code == 0
+        inputs = self._batched.reward_inputs(self._view)
+        inputs = {k: torch.where(ok[:, None], v.reshape(n, -1), torch.zeros_like(v.reshape(n, -1)))
+                  for k, v in inputs.items()}
+        p = self._constraints
+        raw_terms = self._kernel.reward_terms(inputs, p)
+        terms = {k: torch.where(ok, raw_terms[k].reshape(n), torch.zeros(n, dtype=raw_terms[k].dtype,
+                                                                          device=self.device))
+                 for k in self._terms}
+        reward = sum(float(self._weights[k]) * terms[k] for k in self._terms)
+        failed = self._kernel.failed(inputs, p).reshape(n) & ok
+        success = torch.where(ok, self._kernel.success(inputs, p).reshape(n).to(torch.float64),
+                              torch.zeros(n, dtype=torch.float64, device=self.device))
+        timeout = self._time >= self._time_limit
+        terminated = failed
+        truncated = (~ok | timeout) & ~terminated
+        obs = self._observe(None)
+        tracking = self._batched.tracking_error(self._view)
+        out = self._assemble(obs, inputs, terms, reward, success, code, terminated, truncated, tracking)
+        self._last = out.exclude("reward")
+        return out
+
+    def _faults(self, bad_action: torch.Tensor) -> torch.Tensor:
+        """The fault code of every world after a step (0: none), the first reason in composer's order."""
+        n = self.num_worlds
+        code = torch.zeros(n, dtype=torch.int64, device=self.device)
+        reasons = [(bad_action, "non_finite_action")]
+        for mask, reason in self.physics.overflow_faults():
+            reasons.append((mask, reason))
+        finite = torch.ones(n, dtype=torch.bool, device=self.device)
+        for field in ("qpos", "qvel", "act"):
+            v = self._view(field)
+            if v.shape[-1]:
+                finite &= torch.isfinite(v).all(-1)
+        reasons.append((~finite, "non_finite_state"))
+        for mask, reason in sorted(reasons, key=lambda r: 0 if r[1] == "non_finite_action" else _FAULT_CODE[r[1]]):
+            new = mask & (code == 0)
+            code[new] = _FAULT_CODE[reason]
+            count = int(new.sum())
+            if count:
+                self.fault_counts[reason] += count
+        return code
+
+    def _set_seed(self, seed: int | None) -> None:
+        seed = 0 if seed is None else int(seed)
+        self._seed = seed
+        self._streams = [np.random.RandomState(seed + i) for i in range(self.num_worlds)]
+        self._gen.manual_seed(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        try:
+            self._template.close()
+        except Exception:  # noqa: BLE001 - closing twice is harmless
+            pass
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def make_warp_env(task: str, stage: int | Mapping[str, Any] = 1, body: str | None = None, num_worlds: int = 1,
+                  seed: int = 0, device: str = "cpu", flat_action: bool = False, nconmax: int | None = None,
+                  njmax: int | None = None, **overrides) -> WarpEnv:
+    """A :class:`WarpEnv` of ``task`` at ``stage`` on ``body`` with ``num_worlds`` worlds on ``device``
+    (``overrides``: task options, as for :func:`sms.envs.torchrl.make_env`)."""
+    factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides),
+                         flat_action=flat_action)
+    return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax)
