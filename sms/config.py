@@ -37,8 +37,10 @@ class TaskConfig:
 
 @dataclasses.dataclass
 class EnvConfig:
-    num_envs: int = 1  # environments stepped per collector (ParallelEnv above 1)
+    num_envs: int = 1  # environments stepped per collector (ParallelEnv above 1; composer backend)
     parallel: bool = True  # ParallelEnv (processes) or SerialEnv when num_envs > 1
+    backend: str = "composer"  # composer (C MuJoCo, one world per env) or warp (MuJoCo Warp: num_worlds at once)
+    num_worlds: int = 1  # warp: worlds stepped at once on `device` (one batched env; composer: must be 1)
 
 
 @dataclasses.dataclass
@@ -189,6 +191,8 @@ class TrainConfig:
 #: (checked before any work; tests/test_config_keys.py keeps them equal to the registries and conf/ YAMLs)
 COLLECTOR_BACKENDS = ("local", "distributed")
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
+#: env.backend: the names of sms.training.build.ENV_BACKENDS (and of sms.envs.torchrl.ENV_BACKENDS)
+ENV_BACKENDS = ("composer", "warp")
 #: model.actor.name and model.critic.name: what each option of model/actor and model/critic builds
 ACTORS = ("hierarchical", "flat")
 CRITICS = ("twin_q", "twin_q_shared")
@@ -215,6 +219,10 @@ def _device_available(device: str) -> bool:
     return False
 
 
+def _warp_installed() -> bool:
+    return importlib.util.find_spec("warp") is not None and importlib.util.find_spec("mujoco_warp") is not None
+
+
 def validate(cfg: TrainConfig) -> None:
     """Reject impossible values (a zero or negative budget, a batch larger than the buffer...) with one line."""
     checks: list[tuple[str, Any, bool, str]] = [
@@ -225,6 +233,16 @@ def validate(cfg: TrainConfig) -> None:
          "cpu with collector=distributed (its workers copy the actor; a GPU learner needs collector=local)"),
         ("threads", cfg.threads, cfg.threads >= 1, "at least 1"),
         ("env.num_envs", cfg.env.num_envs, cfg.env.num_envs >= 1, "at least 1"),
+        ("env.backend", cfg.env.backend, cfg.env.backend in ENV_BACKENDS, f"one of {', '.join(ENV_BACKENDS)}"),
+        ("env.backend", cfg.env.backend, cfg.env.backend != "warp" or _warp_installed(),
+         "composer, or warp once MuJoCo Warp is installed (.venv/bin/pip install '.[warp]')"),
+        ("env.num_worlds", cfg.env.num_worlds, cfg.env.num_worlds >= 1, "at least 1"),
+        ("env.num_worlds", cfg.env.num_worlds, cfg.env.backend == "warp" or cfg.env.num_worlds == 1,
+         "1 with env.backend=composer (its option is env.num_envs; env.backend=warp steps env.num_worlds)"),
+        ("env.num_envs", cfg.env.num_envs, cfg.env.backend != "warp" or cfg.env.num_envs == 1,
+         "1 with env.backend=warp (one batched env of env.num_worlds worlds)"),
+        ("collector.backend", cfg.collector.backend, cfg.env.backend != "warp" or cfg.collector.backend == "local",
+         "local with env.backend=warp (the batched env steps in the learner's process)"),
         ("collector.total_frames", cfg.collector.total_frames,
          cfg.collector.total_frames is None or cfg.collector.total_frames >= 1, "at least 1"),
         ("collector.init_random_frames", cfg.collector.init_random_frames, cfg.collector.init_random_frames >= 0,

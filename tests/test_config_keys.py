@@ -224,3 +224,14 @@ def test_backend_registries_match_the_config_check_and_one_yaml_each(group, name
     assert sorted(p.stem for p in conf.glob("*.yaml")) == reg.names()
     with pytest.raises(ValueError, match=f"unknown {group}.backend 'nope'; valid choices: {', '.join(reg.names())}"):
         reg.get("nope")
+
+
+def test_env_backends_are_one_list():
+    """``env.backend``: the build registry, the config check and ``make_env``'s choices are the same names."""
+    import sms.config
+    from sms.envs import torchrl
+    from sms.training import build
+
+    assert sorted(sms.config.ENV_BACKENDS) == build.ENV_BACKENDS.names() == sorted(torchrl.ENV_BACKENDS)
+    with pytest.raises(ValueError, match="unknown env.backend 'nope'; valid choices: composer, warp"):
+        build.ENV_BACKENDS.get("nope")

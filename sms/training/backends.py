@@ -69,7 +69,8 @@ class WarmupPolicy(torch.nn.Module):
 
 
 def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: int):
-    """TorchRL's collector: the envs step on the CPU, the policy runs on the learner's ``cfg.device``
+    """TorchRL's collector: the envs step on the CPU (MuJoCo Warp's worlds: on ``cfg.device``), the policy runs
+    on the learner's ``cfg.device``
     (the collector moves observations there and actions back) and batches are stored on the CPU."""
     from torchrl.collectors import Collector
 
@@ -80,7 +81,7 @@ def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: in
         total_frames=total_frames,
         max_frames_per_traj=cfg.collector.max_frames_per_traj,
         auto_register_policy_transforms=False,
-        env_device="cpu",
+        env_device=cfg.device if cfg.env.backend == "warp" else "cpu",  # (warp: the worlds live on `device`)
         policy_device=cfg.device,
         storing_device="cpu",
     )

@@ -16,9 +16,12 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
+from typing import Any, Callable
+
 from sms.config import TrainConfig
 from sms.curricula import RewardRelabel, Stage
 from sms.envs.torchrl import EnvFactory, parallel_env
+from sms.registry import Registry
 
 log = logging.getLogger("sms.train")
 
@@ -45,19 +48,15 @@ def make_environment(cfg: TrainConfig, stage: Stage, seed: int, visual_encoder=N
     ``visual_encoder`` (:func:`make_visual_encoder`): each eye's image is replaced by the frozen CNN's
     features, computed once per env step (the replay buffer stores features, not images; see
     :mod:`sms.modules.vision`).  ``collect=False``: one env (``sms.envs.torchrl.ComposerEnv``, wrapped
-    only for the eyes).  ``collect=True``: what a collector steps: ``env.num_envs`` envs (a
-    ``ParallelEnv`` above 1, or a ``SerialEnv`` with ``env.parallel=false``) with a step counter and
+    only for the eyes).  ``collect=True``: what a collector steps (:data:`ENV_BACKENDS` of ``env.backend``:
+    ``env.num_envs`` composer envs, a ``ParallelEnv`` above 1 or a ``SerialEnv`` with ``env.parallel=false``;
+    or one MuJoCo Warp env of ``env.num_worlds`` worlds) with a step counter and
     each episode's return (``RewardSum``), the eyes of all of them through the CNN in one forward in
     this process, seeded again with ``set_seed(seed)``.
     """
-    from torchrl.envs import Compose, RewardSum, SerialEnv, StepCounter, TransformedEnv
+    from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 
-    factory = _env_factory(cfg, stage, seed)
-    if collect and cfg.env.num_envs > 1:  # worker processes (parallel_env: the transport, TorchRL's default)
-        n = cfg.env.num_envs
-        base = parallel_env(n, factory, num_threads=cfg.threads) if cfg.env.parallel else SerialEnv(n, factory)
-    else:
-        base = factory()
+    base = ENV_BACKENDS.get(cfg.env.backend)(cfg, _env_factory(cfg, stage, seed), collect)
     transforms = _vision(base, visual_encoder, warn=not collect)
     if collect:
         transforms += [StepCounter(), RewardSum()]
@@ -65,6 +64,35 @@ def make_environment(cfg: TrainConfig, stage: Stage, seed: int, visual_encoder=N
     if collect:
         env.set_seed(seed)
     return env
+
+
+#: env.backend -> ``(cfg, factory, collect) -> env``: the env a collector steps (``collect=True``) or the single
+#: env of the probe and of evaluation (``collect=False``) from the composer recipe ``factory``
+ENV_BACKENDS: Registry[Callable[[TrainConfig, EnvFactory, bool], Any]] = Registry("env.backend")
+
+
+@ENV_BACKENDS.register("composer")
+def _composer_env(cfg: TrainConfig, factory: EnvFactory, collect: bool):
+    """One composer env, or ``env.num_envs`` of them to collect (worker processes: :func:`parallel_env`,
+    TorchRL's default transport; ``env.parallel=false``: a ``SerialEnv`` in this process)."""
+    from torchrl.envs import SerialEnv
+
+    if collect and cfg.env.num_envs > 1:
+        n = cfg.env.num_envs
+        return parallel_env(n, factory, num_threads=cfg.threads) if cfg.env.parallel else SerialEnv(n, factory)
+    return factory()
+
+
+@ENV_BACKENDS.register("warp")
+def _warp_env(cfg: TrainConfig, factory: EnvFactory, collect: bool):
+    """To collect: one :class:`~sms.envs.warp.WarpEnv` of ``env.num_worlds`` worlds on ``device``.  The probe
+    and evaluation get the composer env of the same recipe: the same specs, one world, every feature of
+    ``sms.evaluate`` (videos, reference playback, snapshots)."""
+    if not collect:
+        return factory()
+    from sms.envs.warp import WarpEnv
+
+    return WarpEnv(factory, cfg.env.num_worlds, device=cfg.device)
 
 
 def _env_factory(cfg: TrainConfig, stage: Stage, seed: int) -> EnvFactory:

@@ -42,12 +42,12 @@ def warp_installed() -> bool:
 
 @functools.lru_cache(maxsize=1)
 def require_warp():
-    """``(warp, mujoco_warp)``, imported once with warp's start-up banner off."""
+    """``(warp, mujoco_warp)``, imported and initialised once, warp logging warnings only."""
     if not warp_installed():
         raise WarpUnavailable(f"env.backend=warp needs MuJoCo Warp, which is not installed: {INSTALL_HINT}")
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # (no start-up banner, no line per compiled module)
     import mujoco_warp as mjw
 
     wp.init()

@@ -1,0 +1,257 @@
+"""The MuJoCo Warp backend on warp's CPU device: the composer backend's numbers, per-world resets and faults.
+
+World ``i`` of a warp env seeded ``s`` starts its episodes as a composer env seeded ``s + i``, so each
+test compares a 2-world warp env against two composer envs driven by the same excitations.  The
+tolerances are relative to each key's largest magnitude over the rollout, from measured errors (float32
+physics against C MuJoCo's float64; contacts make them grow): see ``TOLERANCE``.
+
+The first warp env of a scene compiles kernels (~40 s for reach on this CPU; kept in warp's kernel
+cache, ``~/.cache/warp``, for the next run).
+"""
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+pytest.importorskip("mujoco_warp")
+
+from sms.envs.tasks.base import FAULTS  # noqa: E402
+from sms.envs.torchrl import make_env  # noqa: E402
+from sms.envs.warp import make_warp_env  # noqa: E402
+
+STEPS = 20
+#: (task, body, options) of each compared scene
+SCENES = {
+    "reach": ("reach", None, {}),
+    "walk": ("walk", "myolegs", {}),
+}
+#: largest error of each key over 20 steps, relative to the key's largest magnitude (measured: reach
+#: joint_vel 3e-2 at step 5 then 1e-3, muscle_force 8e-4, distance 4e-4; walk joint_vel 1.5e-4,
+#: touch 2e-5, root_velocity 3e-4, keypoints 5e-5 relative); reward terms and success are checked
+#: against the same relative bound, and done flags exactly
+TOLERANCE = {"reach": 0.1, "walk": 0.02}
+
+
+def _keys(td):
+    return [k for k in td.keys(include_nested=True, leaves_only=True)]
+
+
+@pytest.fixture(scope="module", params=sorted(SCENES))
+def pair(request):
+    task, body, options = SCENES[request.param]
+    warp = make_warp_env(task, body=body, num_worlds=2, seed=0, **options)
+    composer = [make_env(task, body=body, seed=i, **options) for i in range(2)]
+    yield request.param, warp, composer
+    warp.close()
+    for env in composer:
+        env.close()
+
+
+def _rollout(warp, composer, steps=STEPS, seed=0):
+    """Both backends from a reset, driven by the same random excitations: lists of per-step tensordicts."""
+    g = torch.Generator().manual_seed(seed)
+    tw, tc = warp.reset(), [c.reset() for c in composer]
+    out_w, out_c = [tw.clone()], [torch.stack([t.clone() for t in tc])]
+    for _ in range(steps):
+        a = torch.rand(warp.num_worlds, warp.n_units, generator=g)
+        tw["action", "excitation"] = a
+        nw = warp.step(tw)["next"]
+        ncs = []
+        for i, c in enumerate(composer):
+            tc[i]["action", "excitation"] = a[i]
+            ncs.append(c.step(tc[i])["next"])
+        out_w.append(nw.clone())
+        out_c.append(torch.stack([n.clone() for n in ncs]))
+        tw, tc = nw.clone(), [n.clone() for n in ncs]
+    return out_w, out_c
+
+
+def test_specs_are_the_composer_backend_specs_with_a_world_dimension(pair):
+    _, warp, composer = pair
+    c = composer[0]
+    for name in ("observation_spec", "full_action_spec", "full_reward_spec", "full_done_spec"):
+        ws, cs = getattr(warp, name), getattr(c, name)
+        assert sorted(map(str, _keys(ws))) == sorted(map(str, _keys(cs))), name
+        for k in _keys(cs):
+            assert ws[k].shape == torch.Size([2, *cs[k].shape]) and ws[k].dtype == cs[k].dtype, (name, k)
+
+
+def test_twenty_steps_agree_with_the_composer_backend(pair):
+    name, warp, composer = pair
+    out_w, out_c = _rollout(warp, composer)
+    tol = TOLERANCE[name]
+    keys = [k for k in _keys(out_c[0]) if k in _keys(out_w[0]) and k != ("action", "excitation")]
+    assert ("reward_terms", "effort") in keys and ("info", "success") in keys
+    for k in keys:
+        w = torch.stack([t[k] for t in out_w]).double()
+        c = torch.stack([t[k] for t in out_c]).double()
+        if w.dtype == torch.bool or k[-1] in ("done", "terminated", "truncated", "fault"):
+            assert torch.equal(w, c), k
+            continue
+        scale = max(float(c.abs().max()), 1e-6)
+        err = float((w - c).abs().max())
+        assert err <= tol * scale, f"{k}: max error {err:.3g} against scale {scale:.3g}"
+    rewards_w = torch.stack([t["reward"] for t in out_w[1:]])
+    rewards_c = torch.stack([t["reward"] for t in out_c[1:]])
+    torch.testing.assert_close(rewards_w, rewards_c, atol=tol * float(rewards_c.abs().max()), rtol=0)
+    assert float(rewards_c.abs().max()) > 0  # (the rollout was rewarded at all)
+
+
+def _drive(env, actions, reset_world_at=None):
+    """Step ``env`` from a reset with ``actions`` (steps, worlds, units); reset one world before a step."""
+    td = env.reset()
+    outs = []
+    for k, a in enumerate(actions):
+        if reset_world_at is not None and k == reset_world_at[0]:
+            mask = torch.zeros(env.num_worlds, 1, dtype=torch.bool)
+            mask[reset_world_at[1]] = True
+            td.update(env.reset(TensorDict({"_reset": mask}, batch_size=[env.num_worlds])))
+        td["action", "excitation"] = a
+        nxt = env.step(td)["next"]
+        outs.append(nxt.clone())
+        td = nxt.clone()
+    return outs
+
+
+def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
+    a = make_warp_env("reach", num_worlds=3, seed=5)
+    b = make_warp_env("reach", num_worlds=3, seed=5)
+    actions = torch.rand(6, 3, a.n_units, generator=torch.Generator().manual_seed(1))
+    plain = _drive(a, actions)
+    again = _drive(b, actions)
+    for x, y in zip(plain, again):  # the same seed: the same rollout
+        assert (x == y).all(), "two envs with the same seed diverged"
+    b.set_seed(5)  # (the worlds' streams went on: start them again)
+    partial = _drive(b, actions, reset_world_at=(3, 1))
+    for k, (x, y) in enumerate(zip(plain, partial)):
+        for w in (0, 2):
+            assert (x[w] == y[w]).all(), f"world {w} changed at step {k} by resetting world 1"
+    # world 1 started a new episode: its observation differs from the uninterrupted one
+    assert not torch.equal(plain[3]["observation", "joint_vel"][1], partial[3]["observation", "joint_vel"][1])
+    c = make_warp_env("reach", num_worlds=3, seed=6)
+    other = _drive(c, actions[:1])
+    assert not torch.equal(other[0]["observation", "target"], plain[0]["observation", "target"])
+    for env in (a, b, c):
+        env.close()
+
+
+def test_a_nan_excitation_is_that_worlds_fault_only():
+    env = make_warp_env("reach", num_worlds=2, seed=0)
+    ref = make_warp_env("reach", num_worlds=2, seed=0)
+    actions = torch.rand(3, 2, env.n_units, generator=torch.Generator().manual_seed(2))
+    bad = actions.clone()
+    bad[1, 1, 7] = float("nan")
+    got, want = _drive(env, bad), _drive(ref, actions)
+    fault = got[1]["info", "fault"][:, 0]
+    assert int(fault[1]) == 1 + FAULTS.index("non_finite_action") and int(fault[0]) == 0
+    assert bool(got[1]["truncated"][1]) and not bool(got[1]["terminated"][1])
+    assert float(got[1]["reward"][1]) == 0.0 and float(got[1]["reward_terms", "distance"][1]) == 0.0
+    assert env.fault_counts["non_finite_action"] == 1
+    for k in range(3):  # world 0 never saw it
+        assert (got[k][0] == want[k][0]).all(), k
+    assert torch.isfinite(got[1]["observation", "joint_pos"]).all()
+    env.close()
+    ref.close()
+
+
+def test_check_env_specs_and_episode_end_by_the_time_limit():
+    from torchrl.envs.utils import check_env_specs
+
+    env = make_warp_env("reach", num_worlds=2, seed=0, time_limit=0.1)  # 5 control steps
+    check_env_specs(env)
+    roll = env.rollout(8, break_when_any_done=False)
+    truncated = roll["next", "truncated"][..., 0]
+    assert truncated[:, 4].all() and not truncated[:, :4].any()
+    env.close()
+
+
+def test_sense_delay_and_interval_match_composer():
+    senses = {"joint_pos": {"delay": 2}, "muscle_length": {"update_interval": 3}}
+    warp = make_warp_env("reach", num_worlds=1, seed=0, senses=senses)
+    comp = [make_env("reach", seed=0, senses=senses)]
+    out_w, out_c = _rollout(warp, comp, steps=7)
+    for key in (("observation", "joint_pos"), ("observation", "muscle_length")):
+        w = torch.stack([t[key][0] for t in out_w])
+        c = torch.stack([t[key][0] for t in out_c])
+        torch.testing.assert_close(w, c, atol=1e-3, rtol=0)
+    jp = torch.stack([t["observation", "joint_pos"][0] for t in out_w])
+    assert (jp[:2] == 0).all() and (jp[2:] != 0).any()  # zeros until the first reading arrives
+    ml = torch.stack([t["observation", "muscle_length"][0] for t in out_w])
+    assert torch.equal(ml[1], ml[2]) and not torch.equal(ml[3], ml[2])  # held between updates
+    warp.close()
+    comp[0].close()
+
+
+@pytest.mark.parametrize("task,body", [("reach", None), ("walk", None), ("walk", "myolegs"), ("bike", None),
+                                       ("manip", None)])
+def test_every_task_scene_passes_put_model(task, body):
+    from sms.envs.tasks import build_composer_env
+    from sms.envs.warp import check_model
+
+    env = build_composer_env(task, body=body, senses={"vision_left": {"enabled": False},
+                                                      "vision_right": {"enabled": False}} if task == "manip" else None)
+    env.reset()
+    check_model(env.physics.model.ptr)
+
+
+def test_a_refused_feature_is_named_in_one_line():
+    import mujoco
+
+    from sms.envs.warp import check_model
+
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><option solver="PGS"/><worldbody><body><freejoint/><geom size="0.1"/></body></worldbody></mujoco>')
+    with pytest.raises(ValueError, match="PGS") as info:
+        check_model(model)
+    assert "\n" not in str(info.value)
+
+
+def test_make_env_rejects_bad_backend_options():
+    with pytest.raises(ValueError, match="valid choices: composer, warp"):
+        make_env("reach", backend="mjx")
+    with pytest.raises(ValueError, match="at least 1"):
+        make_env("reach", backend="warp", num_worlds=0)
+    with pytest.raises(ValueError, match="num_worlds"):
+        make_env("reach", num_worlds=4)
+
+
+def _cli(*args, cwd, pre=""):
+    code = f"{pre}import sys; sys.argv = ['sms.train', *{list(args)!r}]; from sms.train import main; main()"
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=dict(os.environ, MUJOCO_GL="egl"),
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("args,pre,needle", [
+    (["env.backend=mjx"], "", "one of composer, warp"),
+    (["env.backend=warp", "env.num_worlds=0"], "", "env.num_worlds must be at least 1"),
+    (["env.num_worlds=4"], "", "1 with env.backend=composer"),
+    (["env.backend=warp", "env.num_envs=2"], "", "1 with env.backend=warp"),
+    (["env.backend=warp"], "import sys; sys.modules['mujoco_warp'] = None; ", "once MuJoCo Warp is installed"),
+])
+def test_cli_bad_backend_options_exit_2_one_line(tmp_path, args, pre, needle):
+    res = _cli("+task=reach", *args, f"run_dir={tmp_path / 'r'}", cwd=tmp_path, pre=pre)
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], res.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_training_on_warp_reaches_the_update_step(tmp_path):
+    """``python -m sms.train +task=walk body=myolegs env.backend=warp env.num_worlds=8 device=cpu``, tiny."""
+    import ast
+
+    res = _cli("+task=walk", "body=myolegs", "env.backend=warp", "env.num_worlds=8", "device=cpu", "+stage=1",
+               f"run_dir={tmp_path / 'run'}", "collector.total_frames=48", "collector.frames_per_batch=16",
+               "collector.init_random_frames=16", "optim.batch_size=16", "replay_buffer.size=1000",
+               "logger.progress_bar=false", "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]",
+               "model.encoder.out_features=8", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    done = [ln for ln in (tmp_path / "run" / "train.log").read_text().splitlines() if "done: " in ln]
+    summary = ast.literal_eval(done[-1].split("done: ", 1)[1])
+    assert summary["stage1"]["frames"] == 48 and summary["stage1"]["updates"] > 0
+    from sms.training.checkpoint import latest_checkpoint
+
+    assert latest_checkpoint(tmp_path / "run") is not None
