@@ -14,7 +14,8 @@ benchmark: the figures exist and are sane, the numbers are not meant to be read)
 4. ``sb3_throughput``: training frames/s against stable-baselines3's SAC;
 5. ``scaling``: 1 vs 2 workers, physics cost against units (up to ``synthetic1266``);
 6. ``memory``: replay bytes per transition of every task, peak RSS of a training run;
-7. ``threads``: training frames/s at 1 and 2 learner threads, idle and with a busy core beside it.
+7. ``threads``: training frames/s at 1 and 2 learner threads, idle and with a busy core beside it;
+8. ``warp``: MuJoCo Warp's world-steps/s and control steps/s against the number of worlds, beside C MuJoCo.
 """
 from __future__ import annotations
 
@@ -60,6 +61,10 @@ PLAN: dict[str, dict[str, list[list[str]]]] = {
     "threads": {
         "full": [[]],
         "quick": [["--seconds", "5", "--threads", "1"]],
+    },
+    "warp": {
+        "full": [["--worlds", "1,4,16", "--steps", "5"]],
+        "quick": [["--tasks", "reach", "--worlds", "1,2", "--steps", "1"]],
     },
 }
 

@@ -249,7 +249,7 @@ def test_bench_all_collects_the_json_lines(tmp_path, capsys):
         bench_all.main(["all", "--only", "nope"])
     assert e.value.code == 2
     assert set(bench_all.PLAN) == {"env_overhead", "vision", "learner", "sb3_throughput", "scaling", "memory",
-                                     "threads"}
+                                     "threads", "warp"}
     out = tmp_path / "results.jsonl"
     assert bench_all.main(["all", "--quick", "--only", "learner", "--out", str(out)]) == 0
     records = [json.loads(line) for line in out.read_text().splitlines()]

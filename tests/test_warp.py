@@ -255,3 +255,20 @@ def test_training_on_warp_reaches_the_update_step(tmp_path):
     from sms.training.checkpoint import latest_checkpoint
 
     assert latest_checkpoint(tmp_path / "run") is not None
+
+
+def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
+    import json
+
+    from bench import warp as bench_warp
+
+    out = bench_warp.main(["--tasks", "reach", "--worlds", "1,2", "--steps", "1"])
+    rows = out["rows"]
+    assert [r["worlds"] for r in rows] == [1, 2]
+    for r in rows:
+        assert r["warp_env_control_steps_per_s"] > 0 and r["c_physics_world_steps_per_s"] > 0
+        assert r["warp_physics_world_steps_per_s"] == pytest.approx(r["warp_physics_control_steps_per_s"] * 10)
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["figure"] == "warp_scaling"
+    with pytest.raises(SystemExit) as e:
+        bench_warp.main(["--tasks", "swim"])
+    assert e.value.code == 2

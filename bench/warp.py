@@ -1,0 +1,159 @@
+"""Many bodies at once: MuJoCo Warp's world-steps/s against C MuJoCo on the same machine.
+
+    python -m bench.warp [--tasks reach,walk,bike,manip] [--worlds 1,4,16] [--steps 5] [--device cpu]
+
+For each task (its default body; walk on ``myolegs``; manip without its eyes) and each number of worlds N,
+side by side in one process, from the same reset states:
+
+* ``warp_physics``: ``WarpPhysics.step`` alone (N worlds, one control step = the task's substeps):
+  world-steps/s (physics substeps of all worlds per second) and control steps/s (N control steps per step);
+* ``warp_env``: :class:`sms.envs.warp.WarpEnv`'s TorchRL ``step`` (physics, senses, reward kernel, done
+  flags): control steps/s over all worlds;
+* ``c_physics``: C MuJoCo's ``mj_step2`` + ``mj_step1`` per substep on one world (dm_control's step), and
+  ``composer_env``: the composer backend's TorchRL ``step`` on one world (one CPU core each; N of them
+  in N processes would scale at best N times on N cores).
+
+``warp_env / composer_env`` is the ratio of control steps/s of N warp worlds to one composer env.  On a
+CPU warp device the kernels run on the CPU (correct, ~10x slower than C MuJoCo per world there): the
+numbers that matter come from a GPU (``bench/device_check.sh``).  The first warp env of a scene compiles
+kernels (kept in warp's cache); every figure is timed after one warm-up step.  One JSON line
+(``warp_scaling``) with every figure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+SCENES = {  # task -> (body, options)
+    "reach": (None, {}),
+    "walk": ("myolegs", {}),
+    "bike": (None, {}),
+    "manip": (None, {"senses": {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}}),
+}
+#: walk's and bike's termination thresholds out of reach, as bench.env_overhead does: no episode ends in a timed block
+NO_END = {"walk": {"fall_height": -1e9, "max_keypoint_error": 1e9}}
+
+
+def _rate(fn, steps: int) -> float:
+    fn()  # warm-up (compiles on the first call of a scene)
+    t = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return steps / (time.perf_counter() - t)
+
+
+def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]:
+    import mujoco
+    import torch
+
+    from sms.envs.torchrl import make_env
+    from sms.envs.warp import make_warp_env
+
+    body, options = SCENES[task]
+    stage = 1
+    if task in NO_END:
+        import dataclasses
+
+        from sms.envs.tasks import resolve_stage
+
+        stage = dataclasses.asdict(resolve_stage(task, 1))
+        stage["constraints"] = {**stage["constraints"], **NO_END[task]}
+    comp = make_env(task, stage=stage, body=body, seed=0, **options)
+    td = comp.reset()
+    n_units = comp.n_units
+    gen = torch.Generator().manual_seed(0)
+    action = torch.rand(n_units, generator=gen) * 0.3
+
+    def composer_step():
+        td["action", "excitation"] = action
+        comp.step(td)
+
+    composer_rate = _rate(composer_step, steps)
+    m, d = comp.physics.model.ptr, mujoco.MjData(comp.physics.model.ptr)
+    mujoco.mj_copyData(d, m, comp.physics.data.ptr)
+    substeps = int(comp.task.physics_steps_per_control_step)
+
+    def c_step():
+        d.ctrl[:] = action.numpy()
+        for _ in range(substeps):
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+
+    c_rate = _rate(c_step, steps)
+    rows = []
+    for n in worlds:
+        env = make_warp_env(task, stage=stage, body=body, num_worlds=n, seed=0, device=device, **options)
+        wtd = env.reset()
+        acts = action.expand(n, -1).clone().to(env.device)
+
+        def warp_step():
+            wtd["action", "excitation"] = acts
+            env.step(wtd)
+
+        def physics_step():
+            env.physics.step(substeps)
+
+        env_rate = _rate(warp_step, steps)
+        phys_rate = _rate(physics_step, steps)
+        rows.append({
+            "task": task, "body": body or "default", "worlds": n, "substeps": substeps, "device": device,
+            "warp_physics_world_steps_per_s": phys_rate * n * substeps,
+            "warp_physics_control_steps_per_s": phys_rate * n,
+            "warp_env_control_steps_per_s": env_rate * n,
+            "c_physics_world_steps_per_s": c_rate * substeps,
+            "composer_env_control_steps_per_s": composer_rate,
+            "warp_env_over_composer_env": env_rate * n / composer_rate,
+        })
+        env.close()
+    comp.close()
+    return rows
+
+
+def main(argv=None) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import sms  # noqa: F401  (preloads triton before EGL)
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", default="reach,walk,bike,manip", help="comma-separated, from: " + ", ".join(SCENES))
+    p.add_argument("--worlds", default="1,4,16", help="comma-separated numbers of worlds")
+    p.add_argument("--steps", type=int, default=5, help="timed control steps per figure")
+    p.add_argument("--device", default="cpu", help="warp device: cpu, cuda or cuda:N")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = p.parse_args(argv)
+    from sms.registry import cli_error
+
+    tasks = [t for t in args.tasks.split(",") if t]
+    bad = [t for t in tasks if t not in SCENES]
+    if bad:
+        cli_error(f"unknown task(s) {bad} for --tasks; valid choices: {', '.join(SCENES)}")
+    try:
+        worlds = [int(w) for w in args.worlds.split(",") if w]
+    except ValueError:
+        cli_error(f"--worlds must be comma-separated whole numbers, got {args.worlds!r}")
+    if not worlds or min(worlds) < 1 or args.steps < 1:
+        cli_error("--worlds must be at least 1 each and --steps at least 1")
+    from sms.envs.warp import INSTALL_HINT, warp_installed
+
+    if not warp_installed():
+        cli_error(f"MuJoCo Warp is not installed: {INSTALL_HINT}")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    rows = []
+    for task in tasks:
+        rows.extend(measure(task, worlds, args.steps, args.device))
+    print(f"{'task':6s} {'N':>5s} {'warp phys world-steps/s':>24s} {'warp env ctrl/s':>16s} "
+          f"{'C world-steps/s':>16s} {'composer ctrl/s':>16s} {'warp/composer':>14s}")
+    for r in rows:
+        print(f"{r['task']:6s} {r['worlds']:5d} {r['warp_physics_world_steps_per_s']:24.0f} "
+              f"{r['warp_env_control_steps_per_s']:16.1f} {r['c_physics_world_steps_per_s']:16.0f} "
+              f"{r['composer_env_control_steps_per_s']:16.1f} {r['warp_env_over_composer_env']:14.2f}")
+    out = {"figure": "warp_scaling", "rows": rows}
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main()
