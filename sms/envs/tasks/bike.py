@@ -195,6 +195,26 @@ class Bike(SMSTask):
         return self._reference
 
     @property
+    def keypoint_index(self) -> list[tuple[int, int]]:
+        """``(kind, id)`` of each keypoint, in the reference's order: kind 0 a site, else a body (after compiling)."""
+        return list(self._kp_index)
+
+    @property
+    def grip_in_hand(self) -> dict:
+        """``{"r": (3,), "l": (3,)}``: where each palm holds its grip's centre, in the hand body's frame."""
+        return {s: np.asarray(v).copy() for s, v in self._grip_in_hand.items()}
+
+    @property
+    def start_crank(self) -> float:
+        """Crank angle (rad) of the reference clock at this episode's start."""
+        return self._start_crank
+
+    @property
+    def episode_start_time(self) -> float:
+        """Physics time at this episode's start (the reference clock's zero)."""
+        return self._t0
+
+    @property
     def target_omega(self) -> float:
         return self.constraints["cadence"] * 2.0 * math.pi / 60.0
 

@@ -165,6 +165,31 @@ class Manip(SMSTask):
         return self._hand
 
     @property
+    def fingertips(self) -> list:
+        """The hand's fingertip bodies and 3rd metacarpal, whose mean position is the grasp centre."""
+        return list(self._tips)
+
+    @property
+    def hand_bodies(self) -> list:
+        """The grasping hand's bodies (the lunate and every body below it)."""
+        return list(self._hand_bodies)
+
+    @property
+    def hand_touch_sensors(self) -> list:
+        """The touch sensors on the grasping hand (the zones of ``zone_force``; empty for a body without)."""
+        return list(self._touch)
+
+    @property
+    def eyes(self) -> list:
+        """The eye cameras (left, right) of the fixation point; fewer than two: no gaze."""
+        return list(self._eyes)
+
+    @property
+    def target_start(self) -> np.ndarray:
+        """Where this episode's target starts (world, m)."""
+        return self._target_start.copy()
+
+    @property
     def home(self) -> np.ndarray:
         """The bottle's resting position (its centre) before noise."""
         return self._home.copy()

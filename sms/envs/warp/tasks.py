@@ -217,3 +217,292 @@ class WalkBatch(BatchedTask):
 
     def tracking_error(self, view):
         return torch.sqrt(self._sq_errors(view)).mean(-1)
+
+
+def _atan2_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The angle between vectors ``a`` and ``b`` (``(..., 3)``), as ``atan2(|a x b|, a . b)``: composer's
+    ``arccos(clip(a . b, -1, 1))`` of unit vectors, without arccos' loss of precision near 0 and pi
+    (float32 axes that are 1e-7 from parallel give 5e-4 rad through arccos, 1e-7 through atan2)."""
+    return torch.atan2(torch.linalg.vector_norm(_cross(a, b), dim=-1), (a * b).sum(-1))
+
+
+@BATCHED_TASKS.register("bike")
+class BikeBatch(BatchedTask):
+    """bike: each world's reference pedalling clock (start crank, episode time), the keypoints in the
+    bicycle frame, the crank's and trunk's speeds and the grips' distances from the palms."""
+
+    def __init__(self, task, cphysics, num_worlds, device):
+        super().__init__(task, cphysics, num_worlds, device)
+        dev = self.device
+        f64 = dict(dtype=torch.float64, device=dev)
+        self.kernel = task.kernel
+        self.omega = float(task.target_omega)
+        self.timestep = float(cphysics.model.opt.timestep)
+        self.substeps = int(task.physics_steps_per_control_step)
+        # The keypoints: sites and bodies (Bike.keypoints' (kind, id) pairs), put back in the reference's order.
+        kinds = task.keypoint_index
+        self._kp_sites = torch.as_tensor([i for k, i in kinds if k == 0], dtype=torch.int64, device=dev)
+        self._kp_bodies = torch.as_tensor([i for k, i in kinds if k != 0], dtype=torch.int64, device=dev)
+        order = [j for j, (k, _) in enumerate(kinds) if k == 0] + [j for j, (k, _) in enumerate(kinds) if k != 0]
+        self._kp_order = torch.as_tensor(np.argsort(order), dtype=torch.int64, device=dev)
+        bike = task.bicycle
+        self._frame = int(cphysics.bind(bike.frame).element_id)
+        self._torso = int(cphysics.bind(task.torso).element_id)
+        crank = cphysics.bind(bike.crank_joint)
+        self._crank_qpos, self._crank_dof = int(crank.qposadr), int(crank.dofadr)
+        hands, grips, local = task.hands, bike.grips, task.grip_in_hand
+        self._hands = torch.as_tensor([int(cphysics.bind(hands[s]).element_id) for s in ("r", "l")], device=dev)
+        self._grips = torch.as_tensor([int(cphysics.bind(grips[s]).element_id) for s in ("r", "l")], device=dev)
+        self._grip_local = torch.as_tensor(np.stack([local.get(s, np.zeros(3)) for s in ("r", "l")]), **f64)
+        # The reference clock: physics time (float64, one timestep added per substep as MuJoCo does), the
+        # episode's start time and start crank.
+        self.time = torch.zeros(num_worlds, **f64)
+        self.t0 = torch.zeros(num_worlds, **f64)
+        self.start_crank = torch.zeros(num_worlds, **f64)
+
+    def capture(self, world, task, cphysics):
+        self.time[world] = float(cphysics.data.time)
+        self.t0[world] = float(task.episode_start_time)
+        self.start_crank[world] = float(task.start_crank)
+
+    def after_step(self):
+        for _ in range(self.substeps):
+            self.time += self.timestep
+
+    def elapsed(self) -> torch.Tensor:
+        """Episode time of each world (``physics.data.time - t0``), ``(num_worlds,)``."""
+        return self.time - self.t0
+
+    def reference_crank(self, t: torch.Tensor) -> torch.Tensor:
+        """The reference clock's crank angle at episode time ``t`` (:meth:`Bike.reference_crank`)."""
+        return self.start_crank + self.omega * t
+
+    def keypoints(self, view) -> torch.Tensor:
+        """Body keypoints relative to the bicycle frame's origin, ``(num_worlds, K, 3)`` (:meth:`Bike.keypoints`)."""
+        parts = [view("site_xpos")[:, self._kp_sites], view("xpos")[:, self._kp_bodies]]
+        kp = torch.cat(parts, dim=1)[:, self._kp_order].to(torch.float64)
+        return kp - view("xpos")[:, self._frame, None].to(torch.float64)
+
+    def _crank(self, view):
+        c = view("qpos")[:, self._crank_qpos].to(torch.float64)
+        w = view("qvel")[:, self._crank_dof].to(torch.float64)
+        return c, w
+
+    def observables(self, view):
+        c, w = self._crank(view)
+        t = self.elapsed()
+        ref = self.reference_crank(t)
+        crank = torch.stack([torch.cos(c), torch.sin(c), w, torch.cos(ref), torch.sin(ref),
+                             torch.full_like(c, self.omega)], dim=-1)
+        nxt = self.kernel.reference(self.reference_crank(t + self.dt))  # one control step ahead
+        return {"crank": crank, "reference": (nxt - self.keypoints(view)).reshape(self.num_worlds, -1)}
+
+    def grip_holds(self, view) -> torch.Tensor:
+        """Where each palm holds its grip's centre (world), ``(num_worlds, 2, 3)``, right then left."""
+        pos = view("xpos")[:, self._hands].to(torch.float64)
+        mat = view("xmat")[:, self._hands].to(torch.float64).reshape(self.num_worlds, 2, 3, 3)
+        return pos + torch.einsum("nsij,sj->nsi", mat, self._grip_local)
+
+    def reward_inputs(self, view):
+        n = self.num_worlds
+        spin = view("cvel")[:, self._torso, :3].to(torch.float64)
+        d = self.grip_holds(view) - view("xpos")[:, self._grips].to(torch.float64)
+        _, w = self._crank(view)
+        return {
+            "keypoints": self.keypoints(view).reshape(n, -1),
+            "time": self.elapsed()[:, None],
+            "start_crank": self.start_crank[:, None].clone(),
+            "crank_velocity": w[:, None],
+            "trunk_spin": (spin * spin).sum(-1, keepdim=True),
+            "hand_distance": (d * d).sum((-2, -1))[:, None],
+            "effort": self.effort(view),
+        }
+
+    def tracking_error(self, view):
+        """The largest keypoint distance from the reference (m), ``(num_worlds,)``."""
+        ref = self.kernel.reference(self.reference_crank(self.elapsed()))
+        return torch.linalg.vector_norm(self.keypoints(view) - ref, dim=-1).amax(-1)
+
+
+def _ids(cphysics, elements, device) -> torch.Tensor:
+    """The model ids of MJCF ``elements`` (``(n,)`` int64)."""
+    return torch.as_tensor(np.array(np.atleast_1d(cphysics.bind(list(elements)).element_id), dtype=np.int64),
+                           device=device)
+
+
+#: mujoco_warp's ``ContactType.CONSTRAINT`` bit: a contact of the collision pipeline (C MuJoCo's ``d.contact``);
+#: the others are contacts made only for collision sensors or the passive metric
+_CONTACT_CONSTRAINT = 1
+
+
+@BATCHED_TASKS.register("manip")
+class ManipBatch(BatchedTask):
+    """manip: each world's target (start, direction, the mocap clock of its ``before_substep``), the object's
+    pose and speed, the grasp centre, the eyes' fixation point and the hand's touch zones on the bottle.
+
+    Which bodies touch the bottle is read from mujoco_warp's batched contact arrays (all worlds' contacts
+    in one list with their world ids), so the warp physics is needed: :meth:`substep_hook` keeps it.
+    """
+
+    def __init__(self, task, cphysics, num_worlds, device):
+        super().__init__(task, cphysics, num_worlds, device)
+        dev = self.device
+        f64 = dict(dtype=torch.float64, device=dev)
+        from dm_control import mjcf
+
+        from sms.envs.tasks.manip import MAX_FIXATION_RANGE, RIGHT
+
+        c = self.constraints
+        self.speed, self.move_time, self.travel = (float(c[k]) for k in ("target_speed", "move_time", "target_travel"))
+        self.right = torch.as_tensor(RIGHT, **f64)
+        self.max_range = float(MAX_FIXATION_RANGE)
+        self.rest_height = float(task.rest_height)
+        self.timestep = float(cphysics.model.opt.timestep)
+        m = cphysics.model
+        self._bottle = int(cphysics.bind(task.bottle.body).element_id)
+        self._bottle_dof = int(cphysics.bind(mjcf.get_frame_freejoint(task.bottle.mjcf_model)).dofadr)
+        self._target = int(m.name2id(task.target.frame.full_identifier, "body"))  # (a bound mocap frame has no id)
+        self._mocap = int(m.body_mocapid[self._target])
+        self._tips = self._index(cphysics, task.fingertips, "xpos")
+        eyes = task.eyes
+        self._eyes = _ids(cphysics, eyes, dev) if len(eyes) >= 2 else None
+        self._geom_body = torch.as_tensor(np.asarray(m.geom_bodyid), dtype=torch.int64, device=dev)
+        self._nbody = int(m.nbody)
+        is_obj = np.zeros(int(m.ngeom), dtype=bool)
+        is_obj[np.atleast_1d(cphysics.bind(task.bottle.geoms).element_id)] = True
+        self._is_object = torch.as_tensor(is_obj, device=dev)
+        sensors = task.hand_touch_sensors
+        self._touch = self._index(cphysics, sensors, "sensordata") if sensors else None
+        self._touch_bodies = _ids(cphysics, [s.site.parent for s in sensors], dev) if sensors else None
+        self._hand_bodies = _ids(cphysics, task.hand_bodies, dev)
+        # Each world's target: where it starts, which way it moves, and the physics time (float64, one
+        # timestep per substep) that its before_substep reads.
+        self.target_start = torch.zeros(num_worlds, 3, **f64)
+        self.direction = torch.ones(num_worlds, **f64)
+        self.time = torch.zeros(num_worlds, **f64)
+        self._physics = None
+
+    def capture(self, world, task, cphysics):
+        self.target_start[world] = torch.as_tensor(task.target_start, device=self.device)
+        self.direction[world] = float(task.direction)
+        self.time[world] = float(cphysics.data.time)
+
+    def target_position(self, time: torch.Tensor) -> torch.Tensor:
+        """Where each world's target is at physics time ``time`` (:meth:`Manip.target_position`), ``(n, 3)``."""
+        travel = torch.clamp(self.speed * torch.clamp(time - self.move_time, min=0.0), max=self.travel)
+        return self.target_start + (self.direction * travel)[:, None] * self.right
+
+    def substep_hook(self, physics):
+        """Manip's ``before_substep``: the target bottle (a mocap body) moved to where it is at the physics time
+        before the substep; the clock then advances by the substep."""
+        self._physics = physics
+        mocap = physics.view("mocap_pos")
+
+        def before_substep():
+            mocap[:, self._mocap] = self.target_position(self.time).to(mocap.dtype)
+            self.time += self.timestep
+
+        return before_substep
+
+    # ------------------------------------------------------------ measures
+    def object_pose(self, view):
+        """The bottle's world position (its body's origin) and quaternion, ``(num_worlds, 3)``, ``(num_worlds, 4)``."""
+        return (view("xpos")[:, self._bottle].to(torch.float64), view("xquat")[:, self._bottle].to(torch.float64))
+
+    def target_pose(self, view):
+        """The target's mocap position and quaternion."""
+        return (view("mocap_pos")[:, self._mocap].to(torch.float64),
+                view("mocap_quat")[:, self._mocap].to(torch.float64))
+
+    def grasp_centre(self, view) -> torch.Tensor:
+        """The mean position of the fingertips and the 3rd metacarpal, ``(num_worlds, 3)``."""
+        return self._read(view, self._tips).to(torch.float64).mean(dim=1)
+
+    def orientation_error(self, view) -> torch.Tensor:
+        """Angle (rad) between the bottle's axis and the target's (their bodies' z axes), ``(num_worlds,)``."""
+        a = view("xmat")[:, self._bottle].to(torch.float64).reshape(self.num_worlds, 3, 3)[..., 2]
+        t = view("xmat")[:, self._target].to(torch.float64).reshape(self.num_worlds, 3, 3)[..., 2]
+        return _atan2_angle(a, t)
+
+    def fixation_point(self, view) -> torch.Tensor | None:
+        """Where the eyes' visual axes (-z of each eye camera) pass closest (:func:`closest_approach` for each
+        world), ``(num_worlds, 3)``; None for a body without two eyes."""
+        if self._eyes is None:
+            return None
+        pos = view("cam_xpos")[:, self._eyes].to(torch.float64)
+        mat = view("cam_xmat")[:, self._eyes].to(torch.float64).reshape(self.num_worlds, -1, 3, 3)
+        p1, p2 = pos[:, 0], pos[:, 1]
+        d1, d2 = -mat[:, 0, :, 2], -mat[:, 1, :, 2]
+        d1 = d1 / torch.linalg.vector_norm(d1, dim=-1, keepdim=True)
+        d2 = d2 / torch.linalg.vector_norm(d2, dim=-1, keepdim=True)
+        w = p1 - p2
+        b, d, e = (d1 * d2).sum(-1), (d1 * w).sum(-1), (d2 * w).sum(-1)
+        denom = 1.0 - b * b
+        r = self.max_range
+        t1 = torch.where(denom < 1e-9, torch.full_like(b, r),
+                         torch.clamp((b * e - d) / torch.where(denom < 1e-9, torch.ones_like(denom), denom), 0.0, r))
+        t2 = torch.clamp(t1 * b + e, 0.0, r)
+        t1 = torch.clamp(t2 * b - d, 0.0, r)
+        return 0.5 * ((p1 + t1[:, None] * d1) + (p2 + t2[:, None] * d2))
+
+    def bodies_touching_object(self) -> torch.Tensor:
+        """``(num_worlds, nbody)`` bool: the bodies with a contact (of the collision pipeline, as C MuJoCo's
+        ``d.contact``) between one of their geoms and one of the bottle's (:meth:`Manip._bodies_touching_object`),
+        from mujoco_warp's contact list of all worlds (``contact.geom``, ``.worldid``, ``.type``, ``nacon``)."""
+        wp = self._physics._wp
+        con = self._physics.data.contact
+        geom = wp.to_torch(con.geom).to(torch.int64)  # (naconmax, 2)
+        world = wp.to_torch(con.worldid).to(torch.int64)
+        kind = wp.to_torch(con.type).to(torch.int64)
+        nacon = wp.to_torch(self._physics.data.nacon).to(torch.int64)  # (1,): contacts in use
+        used = (torch.arange(geom.shape[0], device=geom.device) < nacon) & ((kind & _CONTACT_CONSTRAINT) != 0)
+        g = geom.clamp(min=0)
+        obj = self._is_object[g] & (geom >= 0)
+        one = obj[:, 0] ^ obj[:, 1]  # exactly one side on the bottle
+        other = torch.where(obj[:, 0], g[:, 1], g[:, 0])
+        hit = (used & one).to(torch.int64)
+        flat = world.clamp(0, self.num_worlds - 1) * self._nbody + self._geom_body[other]
+        count = torch.zeros(self.num_worlds * self._nbody, dtype=torch.int64, device=geom.device)
+        count.scatter_add_(0, flat, hit)
+        return count.reshape(self.num_worlds, self._nbody).to(self.device) > 0
+
+    def zone_forces(self, view) -> torch.Tensor:
+        """Each hand touch zone's reading while its segment touches the bottle, else 0 (N), ``(num_worlds, Z)``;
+        without touch sensors ``(num_worlds, 1)``: how many hand segments touch the bottle."""
+        touching = self.bodies_touching_object()
+        if self._touch is None:
+            return touching[:, self._hand_bodies].sum(-1, keepdim=True).to(torch.float64)
+        force = self._read(view, self._touch).to(torch.float64)
+        return torch.where(touching[:, self._touch_bodies], force, torch.zeros_like(force))
+
+    def grasp_contacts(self, view) -> torch.Tensor:
+        """How many touch zones press on the bottle (or hand segments touch it, without touch sensors)."""
+        f = self.zone_forces(view)
+        if self._touch is None:
+            return f[:, 0].to(torch.int64)
+        return (f > float(self.constraints["grasp_force"])).sum(-1)
+
+    # ------------------------------------------------------------ outputs
+    def observables(self, view):
+        pos, quat = self.object_pose(view)
+        tpos, tquat = self.target_pose(view)
+        vel = view("qvel")[:, self._bottle_dof:self._bottle_dof + 3].to(torch.float64)
+        return {"object_pose": torch.cat([pos, quat], -1), "object_velocity": vel,
+                "target_pose": torch.cat([tpos, tquat], -1), "hand_to_object": pos - self.grasp_centre(view)}
+
+    def reward_inputs(self, view):
+        obj, _ = self.object_pose(view)
+        tpos, _ = self.target_pose(view)
+        fix = self.fixation_point(view)
+        one = lambda x: x[:, None]  # noqa: E731
+        gaze = (torch.zeros(self.num_worlds, dtype=torch.float64, device=self.device) if fix is None
+                else torch.linalg.vector_norm(fix - obj, dim=-1))
+        return {
+            "position": one(torch.linalg.vector_norm(obj - tpos, dim=-1)),
+            "orientation": one(self.orientation_error(view)),
+            "approach": one(torch.linalg.vector_norm(self.grasp_centre(view) - obj, dim=-1)),
+            "gaze": one(gaze),
+            "rise": one(obj[:, 2] - self.rest_height),
+            "zone_force": self.zone_forces(view),
+            "effort": self.effort(view),
+        }
