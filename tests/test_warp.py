@@ -23,16 +23,44 @@ from sms.envs.torchrl import make_env  # noqa: E402
 from sms.envs.warp import make_warp_env  # noqa: E402
 
 STEPS = 20
-#: (task, body, options) of each compared scene
+NO_VISION = {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}
+
+
+def _stage(task, **constraints):
+    """Stage 1 of ``task`` with some constraints changed (thresholds out of reach: no episode ends in 20 steps)."""
+    import dataclasses
+
+    from sms.envs.tasks import resolve_stage
+
+    stage = dataclasses.asdict(resolve_stage(task, 1))
+    stage["constraints"] = {**stage["constraints"], **constraints}
+    return stage
+
+
+#: (task, body, stage, options) of each compared scene
 SCENES = {
-    "reach": ("reach", None, {}),
-    "walk": ("walk", "myolegs", {}),
+    "reach": ("reach", None, 1, {}),
+    "walk": ("walk", "myolegs", 1, {}),
+    "manip": ("manip", None, 1, {"senses": NO_VISION}),
+    "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
-#: largest error of each key over 20 steps, relative to the key's largest magnitude (measured: reach
-#: joint_vel 3e-2 at step 5 then 1e-3, muscle_force 8e-4, distance 4e-4; walk joint_vel 1.5e-4,
-#: touch 2e-5, root_velocity 3e-4, keypoints 5e-5 relative); reward terms and success are checked
-#: against the same relative bound, and done flags exactly
-TOLERANCE = {"reach": 0.1, "walk": 0.02}
+#: largest error of a key over 20 steps, relative to the key's largest magnitude: the default of each
+#: task, and keys with their own bound.  Measured: reach joint_vel 3e-2 at step 5 then 1e-3, muscle_force
+#: 8e-4, distance 4e-4; walk joint_vel 1.5e-4, touch 2e-5, root_velocity 3e-4; manip joint_pos 8e-4,
+#: reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s), orientation 4e-5 rad absolute.  bike drifts within the first substep: mujoco_warp 4.0.0 gives a weld to a body without
+#: joints of its own its weld parent's inverse weight (the saddle, the grips: ``_equality_weld`` overwrites
+#: ``body1`` with ``body_weldid[body1]`` before reading ``body_invweight0``), so those rows' damping
+#: differs from C MuJoCo's (saddle 119.8 against 139.5); measured after 20 steps: joint_pos 2.3e-2,
+#: joint_vel 6.7e-2, reward terms up to 5e-2, joint_acc 0.14, hand_distance 0.12 (of ~1 mm), trunk_spin 0.21.
+TOLERANCE = {
+    "reach": {"default": 0.1},
+    "walk": {"default": 0.02},
+    # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
+    "manip": {"default": 0.02, ("state", "object_velocity"): 0.1, ("reward_inputs", "orientation"): ("abs", 2e-4),
+              ("reward_terms", "orientation"): ("abs", 2e-4)},
+    "bike": {"default": 0.1, ("reward_inputs", "trunk_spin"): 0.5, ("reward_inputs", "hand_distance"): 0.5,
+             ("observation", "joint_acc"): 0.5},
+}
 
 
 def _keys(td):
@@ -41,9 +69,9 @@ def _keys(td):
 
 @pytest.fixture(scope="module", params=sorted(SCENES))
 def pair(request):
-    task, body, options = SCENES[request.param]
-    warp = make_warp_env(task, body=body, num_worlds=2, seed=0, **options)
-    composer = [make_env(task, body=body, seed=i, **options) for i in range(2)]
+    task, body, stage, options = SCENES[request.param]
+    warp = make_warp_env(task, stage=stage, body=body, num_worlds=2, seed=0, **options)
+    composer = [make_env(task, stage=stage, body=body, seed=i, **options) for i in range(2)]
     yield request.param, warp, composer
     warp.close()
     for env in composer:
@@ -85,18 +113,23 @@ def test_twenty_steps_agree_with_the_composer_backend(pair):
     tol = TOLERANCE[name]
     keys = [k for k in _keys(out_c[0]) if k in _keys(out_w[0]) and k != ("action", "excitation")]
     assert ("reward_terms", "effort") in keys and ("info", "success") in keys
+    errors = {}
     for k in keys:
         w = torch.stack([t[k] for t in out_w]).double()
         c = torch.stack([t[k] for t in out_c]).double()
         if w.dtype == torch.bool or k[-1] in ("done", "terminated", "truncated", "fault"):
             assert torch.equal(w, c), k
             continue
-        scale = max(float(c.abs().max()), 1e-6)
-        err = float((w - c).abs().max())
-        assert err <= tol * scale, f"{k}: max error {err:.3g} against scale {scale:.3g}"
-    rewards_w = torch.stack([t["reward"] for t in out_w[1:]])
+        bound = tol.get(k, tol["default"])
+        scale = 1.0 if isinstance(bound, tuple) else max(float(c.abs().max()), 1e-6)
+        errors[k] = float((w - c).abs().max()) / scale
+    if os.environ.get("SMS_WARP_PRINT"):
+        print(name, {"/".join(k): f"{e:.1e}" for k, e in errors.items()})
+    for k, e in errors.items():
+        bound = tol.get(k, tol["default"])
+        bound = bound[1] if isinstance(bound, tuple) else bound
+        assert e <= bound, f"{k}: max error {e:.3g} (of its range, or absolute) above {bound}"
     rewards_c = torch.stack([t["reward"] for t in out_c[1:]])
-    torch.testing.assert_close(rewards_w, rewards_c, atol=tol * float(rewards_c.abs().max()), rtol=0)
     assert float(rewards_c.abs().max()) > 0  # (the rollout was rewarded at all)
 
 
@@ -272,3 +305,17 @@ def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
     with pytest.raises(SystemExit) as e:
         bench_warp.main(["--tasks", "swim"])
     assert e.value.code == 2
+
+
+def test_captured_steps_replay_the_same_numbers_as_launches():
+    """``capture=True`` (the default) replays recorded warp graphs after the first step; ``False`` launches
+    kernel by kernel: bit-identical rollouts, and only the first records graphs."""
+    envs = [make_warp_env("walk", body="myolegs", num_worlds=2, seed=1, capture=c) for c in (True, False)]
+    actions = torch.rand(4, 2, envs[0].n_units, generator=torch.Generator().manual_seed(3))
+    captured, launched = (_drive(e, actions) for e in envs)
+    for k, (x, y) in enumerate(zip(captured, launched)):
+        assert (x == y).all(), k
+    assert envs[0].physics._graphs and not envs[1].physics._graphs
+    assert float(captured[-1]["observation", "touch"].abs().max()) > 0  # (touch survives the captured step1)
+    for e in envs:
+        e.close()

@@ -47,13 +47,14 @@ class WarpEnv(EnvBase):
     """``num_worlds`` worlds of one task and stage on MuJoCo Warp (see the module docstring).
 
     ``factory``: the composer recipe of the task (its ``seed`` is the env's; world ``i`` draws from
-    ``seed + i``); ``device``: where the physics and every tensor live (``cpu`` or ``cuda[:N]``).
+    ``seed + i``); ``device``: where the physics and every tensor live (``cpu`` or ``cuda[:N]``);
+    ``nconmax``, ``njmax``, ``capture``: :class:`~sms.envs.warp.physics.WarpPhysics`'s.
     """
 
     batch_locked = True
 
     def __init__(self, factory: EnvFactory, num_worlds: int, device: str | torch.device = "cpu",
-                 nconmax: int | None = None, njmax: int | None = None):
+                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True):
         if int(num_worlds) < 1:
             raise ValueError(f"env.num_worlds must be at least 1, got {num_worlds}")
         require_warp()
@@ -76,7 +77,7 @@ class WarpEnv(EnvBase):
                     f"the eyes ({name}) are not available on env.backend=warp yet: turn vision off "
                     f"(body.senses.{name}.enabled=false) or use env.backend=composer")
         self.physics = WarpPhysics(cphysics.model.ptr, n, self.device, mjdata=cphysics.data.ptr,
-                                   nconmax=nconmax, njmax=njmax)
+                                   nconmax=nconmax, njmax=njmax, capture=capture)
         self.substeps = int(task.physics_steps_per_control_step)
         self._time_limit = compat.time_limit(self._cenv)
         self._excitation_key = self._template._excitation_key
@@ -172,7 +173,7 @@ class WarpEnv(EnvBase):
         self.physics.reset_worlds(mask)
         for i in torch.nonzero(mask).squeeze(-1).tolist():
             self._reset_world(i)
-        self.physics.after_reset()
+        self.physics.after_reset(mask)
         self._steps[mask] = 0
         obs = self._observe(mask)
         zeros = torch.zeros(n, dtype=torch.float64, device=self.device)
@@ -280,9 +281,9 @@ class WarpEnv(EnvBase):
 
 def make_warp_env(task: str, stage: int | Mapping[str, Any] = 1, body: str | None = None, num_worlds: int = 1,
                   seed: int = 0, device: str = "cpu", flat_action: bool = False, nconmax: int | None = None,
-                  njmax: int | None = None, **overrides) -> WarpEnv:
+                  njmax: int | None = None, capture: bool = True, **overrides) -> WarpEnv:
     """A :class:`WarpEnv` of ``task`` at ``stage`` on ``body`` with ``num_worlds`` worlds on ``device``
     (``overrides``: task options, as for :func:`sms.envs.torchrl.make_env`)."""
     factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides),
                          flat_action=flat_action)
-    return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax)
+    return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax, capture=capture)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import logging
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,8 @@ import torch
 #: (:data:`sms.envs.tasks.base.FAULTS`); the solver's iteration limits are not faults (C MuJoCo does not warn)
 _OVERFLOW_FAULTS = (("NEFC", "constraint_full"), ("NJMAX_NNZ", "constraint_full"),
                     ("BROADPHASE", "contact_full"), ("NARROWPHASE", "contact_full"), ("CCD", "contact_full"))
+
+log = logging.getLogger(__name__)
 
 INSTALL_HINT = ".venv/bin/pip install '.[warp]' (mujoco-warp and warp-lang)"
 
@@ -100,11 +103,12 @@ class WarpPhysics:
 
     ``nconmax`` / ``njmax``: contacts and constraint rows allocated per world (None: four times the given
     ``mjdata``'s count, at least 64 contacts and 256 rows); a world that needs more reports the fault
-    ``contact_full`` / ``constraint_full``.
+    ``contact_full`` / ``constraint_full``.  ``capture``: replay the step as recorded warp graphs
+    (:meth:`step`).
     """
 
     def __init__(self, mjmodel, num_worlds: int, device: str | torch.device = "cpu", mjdata=None,
-                 nconmax: int | None = None, njmax: int | None = None):
+                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True):
         wp, mjw = require_warp()
         self._wp, self._mjw = wp, mjw
         self.num_worlds = int(num_worlds)
@@ -118,10 +122,16 @@ class WarpPhysics:
         nefc = int(mjdata.nefc) if mjdata is not None else 0
         self.nconmax = int(nconmax) if nconmax else max(4 * ncon, 64)
         self.njmax = int(njmax) if njmax else max(4 * nefc, 256)
-        with wp.ScopedDevice(self.wp_device):
+        # on a GPU, warp launches on torch's current stream: the torch reads and writes of the views and the
+        # kernels are ordered without synchronising (CPU: one stream)
+        self._stream = wp.stream_from_torch(self.device) if self.device.type == "cuda" else None
+        with self._scope():
             self.model = mjw.put_model(mjmodel)
             self.data = mjw.make_data(mjmodel, nworld=self.num_worlds, nconmax=self.nconmax, njmax=self.njmax)
         self._views: dict[str, torch.Tensor] = {}
+        self.capture = bool(capture)
+        self.capture_error: str | None = None  # why capture was given up (see :meth:`step`)
+        self._graphs: dict[tuple[int, bool], tuple] = {}
         self.timestep = float(mjmodel.opt.timestep)
         import mujoco
 
@@ -133,31 +143,49 @@ class WarpPhysics:
         self._fault_bits = [(int(getattr(flags, bit)), reason) for bit, reason in _OVERFLOW_FAULTS
                             if hasattr(flags, bit)]
 
+    def _scope(self):
+        """Warp's device (and, on a GPU, torch's stream) for the launches inside."""
+        import contextlib
+
+        stack = contextlib.ExitStack()
+        stack.enter_context(self._wp.ScopedDevice(self.wp_device))
+        if self._stream is not None:
+            stack.enter_context(self._wp.ScopedStream(self._stream))
+        return stack
+
     def view(self, name: str) -> torch.Tensor:
-        """The data array ``name`` as a ``(num_worlds, ...)`` torch tensor sharing its memory (vec3: ``(..., 3)``)."""
+        """The data array ``name`` as a ``(num_worlds, ...)`` torch tensor sharing its memory (vec3: ``(..., 3)``);
+        a dotted name reads a field of a nested struct (``"contact.geom"``: contacts of all worlds, ``nacon`` in use)."""
         v = self._views.get(name)
         if v is None:
-            v = self._views[name] = self._wp.to_torch(getattr(self.data, name))
+            obj = self.data
+            for part in name.split("."):  # e.g. "contact.geom": (naconmax, 2), all worlds' contacts, not per world
+                obj = getattr(obj, part)
+            v = self._views[name] = self._wp.to_torch(obj)
         return v
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
         """``mj_resetData`` of the worlds where ``mask`` (``(num_worlds,)`` bool) holds; the others are untouched."""
         wp = self._wp
-        with wp.ScopedDevice(self.wp_device):
+        with self._scope():
             flags = wp.from_torch(mask.to(device=self.device, dtype=torch.bool).contiguous(), dtype=wp.bool)
             self._mjw.reset_data(self.model, self.data, reset=flags)
 
-    def after_reset(self) -> None:
+    def after_reset(self, mask: torch.Tensor | None = None) -> None:
         """``mj_forward`` of every world with actuation disabled, as dm_control's ``Physics.after_reset``: the
-        derived quantities of the current states (the states themselves are unchanged)."""
+        derived quantities of the current states (the states themselves are unchanged).  In the worlds of
+        ``mask`` (just reset) the actuator velocities are 0, as C MuJoCo leaves them after ``mj_resetData``
+        when actuation is disabled (mujoco_warp computes them anyway)."""
         opt = self.model.opt
         flags = opt.disableflags
         opt.disableflags = flags | int(self._mjw.DisableBit.ACTUATION)
         try:
-            with self._wp.ScopedDevice(self.wp_device):
+            with self._scope():
                 self._mjw.forward(self.model, self.data)
         finally:
             opt.disableflags = flags
+        if mask is not None:
+            self.view("actuator_velocity")[mask.to(self.device)] = 0.0
 
     def step(self, substeps: int, before_substep=None) -> None:
         """``substeps`` physics steps of every world, each ``mj_step2`` then ``mj_step1`` (dm_control's
@@ -165,19 +193,88 @@ class WarpPhysics:
 
         mujoco_warp's ``step1`` zeroes all of ``sensordata`` before the position stage, where C MuJoCo's
         keeps the acceleration-stage sensors (touch) of the step's ``mj_step2``: those are kept here too.
+
+        With ``capture`` (the default) the kernel launches are recorded once as warp graphs (CUDA graphs
+        on a GPU, warp's CPU graphs on a CPU) and replayed: the first step of a kind runs launch by launch
+        (and loads the kernels), the next ones replay the graphs (measured on this CPU: 12.5 against
+        1.8 ms a substep for 4 myolegs worlds; the same numbers, bit for bit).  The hook, a torch
+        operation, runs between graphs: with one, each substep is its own graph.  Where warp cannot record
+        an operation of the step (on a CPU: a copy between strided arrays, in the bike and manip scenes),
+        capture is given up with a warning (:attr:`capture_error` says why) and kernels are launched.
         """
-        mjw = self._mjw
+        n = int(substeps)
+        if not self.capture:
+            self._launch_plain(n, before_substep)
+            return
+        key = (n, before_substep is not None)
+        graphs = self._graphs.get(key)
+        if graphs is None:
+            self._launch_plain(n, before_substep)
+            try:
+                self._graphs[key] = self._capture(n, before_substep is not None)
+            except (NotImplementedError, RuntimeError) as exc:  # an operation warp cannot record on this device
+                self.capture, self.capture_error = False, f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
+                log.warning("warp graph capture is not available for this scene on %s (%s): launching kernel "
+                            "by kernel", self.wp_device, self.capture_error)
+            return
+        wp = self._wp
+        with self._scope():
+            if before_substep is None:
+                bulk, tail = graphs
+                wp.capture_launch(bulk)
+            else:
+                one, last, tail = graphs
+                for _ in range(n - 1):
+                    before_substep()
+                    wp.capture_launch(one)
+                before_substep()
+                wp.capture_launch(last)
+            self._tail(lambda: wp.capture_launch(tail))
+
+    def _steps(self, count: int, last_half: bool) -> None:
+        """``count`` times ``step2, step1``, then one more ``step2`` when ``last_half``."""
+        mjw, m, d = self._mjw, self.model, self.data
+        for _ in range(count):
+            mjw.step2(m, d)
+            mjw.step1(m, d)
+        if last_half:
+            mjw.step2(m, d)  # (sensor_acc adds touch onto step1's zeroed sensordata)
+
+    def _tail(self, step1) -> None:
+        """The last ``step1`` of a step, keeping the acceleration-stage sensors it zeroes."""
         acc = self._acc_sensors
-        with self._wp.ScopedDevice(self.wp_device):
-            last = int(substeps) - 1
-            for k in range(int(substeps)):
+        kept = self.view("sensordata")[:, acc].clone() if acc is not None else None
+        step1()
+        if kept is not None:
+            self.view("sensordata")[:, acc] = kept
+
+    def _launch_plain(self, n: int, before_substep) -> None:
+        mjw = self._mjw
+        with self._scope():
+            for k in range(n):
                 if before_substep is not None:
                     before_substep()
-                mjw.step2(self.model, self.data)  # (sensor_acc adds touch onto step1's zeroed sensordata)
-                kept = self.view("sensordata")[:, acc].clone() if acc is not None and k == last else None
-                mjw.step1(self.model, self.data)
-                if kept is not None:
-                    self.view("sensordata")[:, acc] = kept
+                if k < n - 1:
+                    self._steps(1, last_half=False)
+                else:
+                    self._steps(0, last_half=True)
+                    self._tail(lambda: mjw.step1(self.model, self.data))
+
+    def _capture(self, n: int, per_substep: bool):
+        """The graphs of one step (see :meth:`step`); capturing records the launches without running them."""
+        wp, mjw = self._wp, self._mjw
+
+        def record(fn):
+            with wp.ScopedCapture(device=self.wp_device, stream=self._stream) as cap:
+                fn()
+            return cap.graph
+
+        with self._scope():
+            tail = record(lambda: mjw.step1(self.model, self.data))
+            if not per_substep:
+                return record(lambda: self._steps(n - 1, last_half=True)), tail
+            return (record(lambda: self._steps(1, last_half=False)),
+                    record(lambda: self._steps(0, last_half=True)), tail)
 
     def overflow_faults(self) -> list[tuple[torch.Tensor, str]]:
         """``[(mask (num_worlds,), reason)]``: the worlds whose contact or constraint capacity overflowed."""

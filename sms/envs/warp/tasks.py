@@ -380,7 +380,6 @@ class ManipBatch(BatchedTask):
         self.target_start = torch.zeros(num_worlds, 3, **f64)
         self.direction = torch.ones(num_worlds, **f64)
         self.time = torch.zeros(num_worlds, **f64)
-        self._physics = None
 
     def capture(self, world, task, cphysics):
         self.target_start[world] = torch.as_tensor(task.target_start, device=self.device)
@@ -395,7 +394,6 @@ class ManipBatch(BatchedTask):
     def substep_hook(self, physics):
         """Manip's ``before_substep``: the target bottle (a mocap body) moved to where it is at the physics time
         before the substep; the clock then advances by the substep."""
-        self._physics = physics
         mocap = physics.view("mocap_pos")
 
         def before_substep():
@@ -445,16 +443,14 @@ class ManipBatch(BatchedTask):
         t1 = torch.clamp(t2 * b - d, 0.0, r)
         return 0.5 * ((p1 + t1[:, None] * d1) + (p2 + t2[:, None] * d2))
 
-    def bodies_touching_object(self) -> torch.Tensor:
+    def bodies_touching_object(self, view) -> torch.Tensor:
         """``(num_worlds, nbody)`` bool: the bodies with a contact (of the collision pipeline, as C MuJoCo's
         ``d.contact``) between one of their geoms and one of the bottle's (:meth:`Manip._bodies_touching_object`),
         from mujoco_warp's contact list of all worlds (``contact.geom``, ``.worldid``, ``.type``, ``nacon``)."""
-        wp = self._physics._wp
-        con = self._physics.data.contact
-        geom = wp.to_torch(con.geom).to(torch.int64)  # (naconmax, 2)
-        world = wp.to_torch(con.worldid).to(torch.int64)
-        kind = wp.to_torch(con.type).to(torch.int64)
-        nacon = wp.to_torch(self._physics.data.nacon).to(torch.int64)  # (1,): contacts in use
+        geom = view("contact.geom").to(torch.int64)  # (naconmax, 2)
+        world = view("contact.worldid").to(torch.int64)
+        kind = view("contact.type").to(torch.int64)
+        nacon = view("nacon").to(torch.int64)  # (1,): contacts in use
         used = (torch.arange(geom.shape[0], device=geom.device) < nacon) & ((kind & _CONTACT_CONSTRAINT) != 0)
         g = geom.clamp(min=0)
         obj = self._is_object[g] & (geom >= 0)
@@ -469,7 +465,7 @@ class ManipBatch(BatchedTask):
     def zone_forces(self, view) -> torch.Tensor:
         """Each hand touch zone's reading while its segment touches the bottle, else 0 (N), ``(num_worlds, Z)``;
         without touch sensors ``(num_worlds, 1)``: how many hand segments touch the bottle."""
-        touching = self.bodies_touching_object()
+        touching = self.bodies_touching_object(view)
         if self._touch is None:
             return touching[:, self._hand_bodies].sum(-1, keepdim=True).to(torch.float64)
         force = self._read(view, self._touch).to(torch.float64)
