@@ -319,3 +319,35 @@ def test_captured_steps_replay_the_same_numbers_as_launches():
     assert float(captured[-1]["observation", "touch"].abs().max()) > 0  # (touch survives the captured step1)
     for e in envs:
         e.close()
+
+
+def test_episodes_of_every_world_count_for_the_curriculum():
+    """A collector batch of a warp env (worlds x steps): :class:`EpisodeStats` counts each world's endings."""
+    from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
+
+    from sms.curricula import EpisodeStats
+
+    env = TransformedEnv(make_warp_env("reach", num_worlds=3, seed=0, time_limit=0.1), Compose(StepCounter(),
+                                                                                             RewardSum()))
+    roll = env.rollout(7, break_when_any_done=False)  # every world ends at its 5th step
+    stats = EpisodeStats()
+    assert stats.update(roll) == 3 and stats.episodes == 3
+    assert list(stats.history["length"]) == [5.0, 5.0, 5.0]
+    assert stats.endings()["time_limit"] == 1.0
+    env.close()
+
+
+def test_the_many_worlds_preset_is_fastsacs_regime():
+    from hydra import compose, initialize_config_module
+
+    from sms.config import register_configs, to_typed, validate
+
+    register_configs()
+    with initialize_config_module("sms.conf", version_base=None):
+        cfg = to_typed(compose("config", overrides=["+task=walk", "body=myolegs", "+experiment=many_worlds",
+                                                    "run_dir=null"]))
+    validate(cfg)
+    assert cfg.env.backend == "warp" and cfg.collector.frames_per_batch == cfg.env.num_worlds == 4096
+    assert round(cfg.optim.utd_ratio * cfg.collector.frames_per_batch) == 2  # updates per step of all worlds
+    assert cfg.optim.batch_size == 32768 and 1 - cfg.optim.target_update_polyak == pytest.approx(0.1)
+    assert cfg.replay_buffer.size >= 256 * cfg.env.num_worlds
