@@ -351,3 +351,20 @@ def test_the_many_worlds_preset_is_fastsacs_regime():
     assert round(cfg.optim.utd_ratio * cfg.collector.frames_per_batch) == 2  # updates per step of all worlds
     assert cfg.optim.batch_size == 32768 and 1 - cfg.optim.target_update_polyak == pytest.approx(0.1)
     assert cfg.replay_buffer.size >= 256 * cfg.env.num_worlds
+
+
+def test_sense_noise_has_its_std_and_follows_the_seed():
+    senses = {"joint_pos": {"noise_std": 0.05}}
+    clean = make_warp_env("reach", num_worlds=2, seed=0)
+    noisy = [make_warp_env("reach", num_worlds=2, seed=s, senses=senses) for s in (0, 0, 1)]
+    actions = torch.rand(3, 2, clean.n_units, generator=torch.Generator().manual_seed(4))
+    base = _drive(clean, actions)
+    runs = [_drive(e, actions) for e in noisy]
+    diff = torch.stack([r["observation", "joint_pos"] - b["observation", "joint_pos"] for r, b in zip(runs[0], base)])
+    assert 0.04 < float(diff.std()) < 0.06 and abs(float(diff.mean())) < 0.01
+    assert torch.equal(runs[0][-1]["observation", "joint_pos"], runs[1][-1]["observation", "joint_pos"])
+    assert not torch.equal(runs[0][-1]["observation", "joint_pos"], runs[2][-1]["observation", "joint_pos"])
+    # the noise is in the observation only: the physics is the clean run's
+    assert torch.equal(runs[0][-1]["observation", "muscle_length"], base[-1]["observation", "muscle_length"])
+    for e in (clean, *noisy):
+        e.close()
