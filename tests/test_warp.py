@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -368,3 +369,68 @@ def test_sense_noise_has_its_std_and_follows_the_seed():
     assert torch.equal(runs[0][-1]["observation", "muscle_length"], base[-1]["observation", "muscle_length"])
     for e in (clean, *noisy):
         e.close()
+
+
+def test_torch_foveation_is_the_opencv_foveation():
+    from sms.envs.senses.foveation import Foveation
+    from sms.envs.warp.vision import TorchFoveation
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, size=(2, 64, 48, 3), dtype=np.uint8)
+    images[:, 20:40, 10:30] = 255  # (edges, where the blur matters)
+    fov = Foveation({"max_sigma": 4.0, "levels": 4, "fovea_radius": 3.0}, height=64, width=48, fovy=80.0)
+    want = fov(images)
+    got = TorchFoveation(fov, "cpu")(torch.as_tensor(images)).numpy()
+    assert np.abs(got.astype(int) - want.astype(int)).max() <= 1  # (float32 sums: a rounding apart)
+    assert np.mean(got != images) > 0.3  # (it blurred)
+
+
+@pytest.fixture(scope="module")
+def eyes_pair():
+    warp = make_warp_env("manip", num_worlds=2, seed=0)
+    composer = [make_env("manip", seed=i) for i in range(2)]
+    yield warp, composer
+    warp.close()
+    for env in composer:
+        env.close()
+
+
+def test_each_eye_agrees_with_the_composer_render(eyes_pair):
+    """manip with vision: both eyes of both worlds against the composer eyes (OpenGL) over a reset and two
+    steps.  Measured: structural similarity 0.86-0.93, mean absolute difference 17-25 of 255 (a ray tracer
+    against OpenGL: the same geometry and view, other shading)."""
+    from skimage.metrics import structural_similarity
+
+    warp, composer = eyes_pair
+    spec = warp.observation_spec["observation", "vision_left"]
+    assert spec.dtype == torch.uint8 and spec.shape == torch.Size([2, 224, 224, 3])
+    out_w, out_c = _rollout(warp, composer, steps=2)
+    for tw, tc in zip(out_w, out_c):
+        for i in range(2):
+            for eye in ("vision_left", "vision_right"):
+                a, b = tw["observation", eye][i].numpy(), tc["observation", eye][i].numpy()
+                assert structural_similarity(a, b, channel_axis=-1) > 0.8, eye
+                assert np.abs(a.astype(float) - b).mean() < 35, eye
+    # the eyes see each world's own scene: the two worlds' bottles differ, so do their images
+    assert not torch.equal(out_w[-1]["observation", "vision_left"][0], out_w[-1]["observation", "vision_left"][1])
+
+
+def test_manip_trains_on_warp_with_vision(tmp_path):
+    """``python -m sms.train +task=manip body=sms_human env.backend=warp env.num_worlds=2 device=cpu``, tiny:
+    the frozen CNN encodes the warp eyes' images into the replay buffer."""
+    import ast
+
+    res = _cli("+task=manip", "body=sms_human", "env.backend=warp", "env.num_worlds=2", "device=cpu", "+stage=1",
+               f"run_dir={tmp_path / 'run'}", "collector.total_frames=16", "collector.frames_per_batch=8",
+               "collector.init_random_frames=8", "optim.batch_size=8", "replay_buffer.size=100",
+               "logger.progress_bar=false", "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]",
+               "model.encoder.out_features=8", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    done = [ln for ln in (tmp_path / "run" / "train.log").read_text().splitlines() if "done: " in ln]
+    summary = ast.literal_eval(done[-1].split("done: ", 1)[1])
+    assert summary["stage1"]["frames"] == 16 and summary["stage1"]["updates"] > 0
+    import json
+
+    obs = json.loads((tmp_path / "run" / "replay" / "observation" / "meta.json").read_text())
+    assert obs["vision_left_features"]["shape"][-1] == 1280  # EfficientNet-Lite0's features, not images
+    assert not any(k.startswith("vision_left") and k != "vision_left_features" for k in obs)

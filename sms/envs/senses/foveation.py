@@ -127,6 +127,16 @@ class Foveation:
     def levels(self) -> int:
         return int(self.config.levels)
 
+    @property
+    def level_steps(self) -> list[float]:
+        """The Gaussian sigma (pixels) that blurs each used level into the next (``len = used levels - 1``)."""
+        return list(self._steps[: self._top])
+
+    @property
+    def blend_weights(self) -> np.ndarray:
+        """``(used levels, H, W)``: each level's per-pixel weight in the blend (they sum to 1 per pixel)."""
+        return self._weights[..., 0].copy()
+
     def pyramid(self, image: np.ndarray) -> list[np.ndarray]:
         """The blur stack of one (H, W, C) image: level 0 is the image itself (float32)."""
         import cv2
@@ -204,6 +214,11 @@ class FoveatedCamera(_camera_observable_base()):
             mjcf_root.visual.quality.offsamples = 0
         self._fovy = float(camera.fovy) if camera.fovy is not None else 45.0  # MuJoCo's default fovy
         self.foveation = foveation
+
+    @property
+    def camera(self):
+        """The camera (mjcf element) this eye renders."""
+        return self._mjcf_element
 
     @property
     def foveation(self) -> Foveation | None:

@@ -21,8 +21,8 @@ A step: the excitations (``(num_worlds, n_units)``; NaN and -inf become 0, +inf 
 or an overflowing contact/constraint capacity has that step's fault (``("info", "fault")``, the composer
 codes): reward, terms, inputs and success 0, observations sanitised, truncated; the other worlds go on.
 A failure (the kernel's ``failed``) terminates; the time limit (composer's test on the accumulated
-``float64`` physics time) truncates.  Not available yet: the eyes (``vision_*``), a reference policy, and
-snapshots (``get_state``).
+``float64`` physics time) truncates.  The eyes render with MuJoCo Warp's ray tracer (:mod:`sms.envs.warp.vision`).
+Not available yet: a reference policy and snapshots (``get_state``).
 """
 from __future__ import annotations
 
@@ -71,11 +71,6 @@ class WarpEnv(EnvBase):
         self._cenv.reset()
         task, cphysics = self._template.task, self._template.physics
         self._task = task
-        for name, observable in task.walker.observables.senses.items():
-            if observable.enabled and name.startswith("vision_"):
-                raise NotImplementedError(
-                    f"the eyes ({name}) are not available on env.backend=warp yet: turn vision off "
-                    f"(body.senses.{name}.enabled=false) or use env.backend=composer")
         self.physics = WarpPhysics(cphysics.model.ptr, n, self.device, mjdata=cphysics.data.ptr,
                                    nconmax=nconmax, njmax=njmax, capture=capture)
         self.substeps = int(task.physics_steps_per_control_step)
@@ -91,8 +86,8 @@ class WarpEnv(EnvBase):
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(self._seed)
         self._streams = [np.random.RandomState(self._seed + i) for i in range(n)]
-        self._build_observers(cphysics)
         self._make_specs()
+        self._build_observers(cphysics)
         self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
         self._time = torch.zeros(n, dtype=torch.float64, device=self.device)
         self._last: TensorDictBase | None = None
@@ -115,16 +110,25 @@ class WarpEnv(EnvBase):
 
     def _build_observers(self, cphysics) -> None:
         """The reader of every observation of the template, keyed by its composer name."""
+        from sms.envs.warp.vision import BatchedEyes, EyeReader
+
         walker = self._task.walker
         senses = walker.observables.senses
         readers, self._obs_keys = {}, []
+        walker_obs = [(name, key, shape, name.split("/")[-1]) for name, key, _, shape in self._template._obs_map
+                      if name.startswith(f"{walker.mjcf_model.model}/") and name.split("/")[-1] in senses]
+        cameras = {sense: senses[sense] for _, _, _, sense in walker_obs if sense.startswith("vision_")}
+        self.eyes = BatchedEyes(self.physics, cphysics, cameras, self.device) if cameras else None
         for name, key, dtype, shape in self._template._obs_map:
             sense = name.split("/")[-1]
-            if name.startswith(f"{walker.mjcf_model.model}/") and sense in senses:
-                readers[sense] = SenseReader(sense, senses[sense], cphysics, shape, self.device)
+            if (name, key, shape, sense) in walker_obs:
+                readers[sense] = (EyeReader(sense, self.eyes) if sense in cameras
+                                  else SenseReader(sense, senses[sense], cphysics, shape, self.device))
                 self._obs_keys.append((name, key, shape, sense))
             else:
                 self._obs_keys.append((name, key, shape, None))
+        for observable in cameras.values():  # the template's resets need not render: its images are not read
+            observable.enabled = False
         self._senses = SensePipeline(readers, walker.factory.senses, self.num_worlds, self.device, self._gen)
 
     # ------------------------------------------------------------- stepping
@@ -137,7 +141,9 @@ class WarpEnv(EnvBase):
         out = {}
         for name, key, shape, sense in self._obs_keys:
             value = senses[sense] if sense is not None else task_obs[name]
-            out[key] = value.to(torch.float32).reshape(self.num_worlds, *shape)
+            if value.dtype != torch.uint8:
+                value = value.to(torch.float32)
+            out[key] = value.reshape(self.num_worlds, *shape)
         return out
 
     def _assemble(self, obs, inputs, terms, reward, success, code, terminated, truncated, tracking):
@@ -145,7 +151,9 @@ class WarpEnv(EnvBase):
         bad = code != 0
         groups: dict[str, Any] = {}
         for (group, sense), value in obs.items():  # non-finite entries -> 0, as the composer bridge does
-            groups.setdefault(group, {})[sense] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
+            if value.is_floating_point():
+                value = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
+            groups.setdefault(group, {})[sense] = value
         if self._inputs:
             groups["reward_inputs"] = {k: inputs[k].to(torch.float32).reshape(n, -1) for k in self._inputs}
         if self._terms:
@@ -174,6 +182,8 @@ class WarpEnv(EnvBase):
         for i in torch.nonzero(mask).squeeze(-1).tolist():
             self._reset_world(i)
         self.physics.after_reset(mask)
+        if self.eyes is not None:
+            self.eyes.invalidate()
         self._steps[mask] = 0
         obs = self._observe(mask)
         zeros = torch.zeros(n, dtype=torch.float64, device=self.device)
@@ -217,6 +227,8 @@ class WarpEnv(EnvBase):
         ctrl_view[:] = ctrl.to(ctrl_view.dtype)
         self.physics.clear_overflow()
         self.physics.step(self.substeps, self._batched.substep_hook(self.physics))
+        if self.eyes is not None:
+            self.eyes.invalidate()
         for _ in range(self.substeps):  # composer's clock: float64, one timestep per substep
             self._time += self.physics.timestep
         self._steps += 1

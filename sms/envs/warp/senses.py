@@ -95,6 +95,8 @@ def _world_frame_part(sensor, cphysics, device) -> _Part:
 class SenseReader:
     """One sense of the walker read from batched views (see the module docstring)."""
 
+    dtype = torch.float32
+
     def __init__(self, name: str, observable, cphysics, shape: tuple[int, ...], device):
         from sms.envs.senses.indexing import DataFeature, SensorReadings, element_index
 
@@ -138,13 +140,18 @@ class SensePipeline:
             self._delay[name] = int(opt.delay)
             self._interval[name] = int(opt.update_interval)
             shape = (num_worlds, *reader.shape)
-            self._held[name] = torch.zeros(shape, device=device)
+            self._held[name] = torch.zeros(shape, dtype=reader.dtype, device=device)
             if opt.delay > 0:
-                self._ring[name] = torch.zeros((num_worlds, opt.delay + 1, *reader.shape), device=device)
+                self._ring[name] = torch.zeros((num_worlds, opt.delay + 1, *reader.shape), dtype=reader.dtype,
+                                               device=device)
 
     def _sense(self, name: str, view) -> torch.Tensor:
         value = self.readers[name].read(view)
         std = self._std[name]
+        if std > 0 and value.dtype == torch.uint8:  # images: sms.envs.senses.image_noise
+            from sms.envs.warp.vision import image_noise
+
+            return image_noise(value, std, self._gen)
         if std > 0:
             value = value + std * torch.randn(value.shape, generator=self._gen, device=value.device)
         return value
