@@ -258,11 +258,28 @@ def _cli(*args, cwd, pre=""):
                           capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.parametrize("args,needle", [
+    (["env.backend=mjx"], "env.backend must be one of composer, warp"),
+    (["env.backend=warp", "env.num_worlds=0"], "env.num_worlds must be at least 1"),
+    (["env.num_worlds=4"], "1 with env.backend=composer"),
+    (["env.backend=warp", "env.num_envs=2"], "1 with env.backend=warp"),
+    (["env.backend=warp", "collector=distributed"], "local with env.backend=warp"),
+])
+def test_bad_backend_options_are_refused_before_any_work(args, needle):
+    from hydra import compose, initialize_config_module
+
+    from sms.config import register_configs, to_typed, validate
+
+    register_configs()
+    with initialize_config_module("sms.conf", version_base=None):
+        cfg = to_typed(compose("config", overrides=["+task=reach", "run_dir=null", *args]))
+    with pytest.raises(ValueError, match=needle) as info:
+        validate(cfg)
+    assert "\n" not in str(info.value)
+
+
 @pytest.mark.parametrize("args,pre,needle", [
     (["env.backend=mjx"], "", "one of composer, warp"),
-    (["env.backend=warp", "env.num_worlds=0"], "", "env.num_worlds must be at least 1"),
-    (["env.num_worlds=4"], "", "1 with env.backend=composer"),
-    (["env.backend=warp", "env.num_envs=2"], "", "1 with env.backend=warp"),
     (["env.backend=warp"], "import sys; sys.modules['mujoco_warp'] = None; ", "once MuJoCo Warp is installed"),
 ])
 def test_cli_bad_backend_options_exit_2_one_line(tmp_path, args, pre, needle):
