@@ -290,21 +290,26 @@ def test_cli_bad_backend_options_exit_2_one_line(tmp_path, args, pre, needle):
     assert not (tmp_path / "r").exists()
 
 
-def test_training_on_warp_reaches_the_update_step(tmp_path):
-    """``python -m sms.train +task=walk body=myolegs env.backend=warp env.num_worlds=8 device=cpu``, tiny."""
+def _train_tiny(tmp_path, *args, frames: int, batch: int) -> dict:
+    """``python -m sms.train ARGS +stage=1`` with a tiny budget on the warp backend: the stage summary."""
     import ast
 
-    res = _cli("+task=walk", "body=myolegs", "env.backend=warp", "env.num_worlds=8", "device=cpu", "+stage=1",
-               f"run_dir={tmp_path / 'run'}", "collector.total_frames=48", "collector.frames_per_batch=16",
-               "collector.init_random_frames=16", "optim.batch_size=16", "replay_buffer.size=1000",
+    res = _cli(*args, "env.backend=warp", "device=cpu", "+stage=1", f"run_dir={tmp_path / 'run'}",
+               f"collector.total_frames={frames}", f"collector.frames_per_batch={batch}",
+               f"collector.init_random_frames={batch}", f"optim.batch_size={batch}", "replay_buffer.size=1000",
                "logger.progress_bar=false", "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]",
                "model.encoder.out_features=8", cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     done = [ln for ln in (tmp_path / "run" / "train.log").read_text().splitlines() if "done: " in ln]
-    summary = ast.literal_eval(done[-1].split("done: ", 1)[1])
-    assert summary["stage1"]["frames"] == 48 and summary["stage1"]["updates"] > 0
+    return ast.literal_eval(done[-1].split("done: ", 1)[1])["stage1"]
+
+
+def test_training_on_warp_reaches_the_update_step(tmp_path):
+    """``python -m sms.train +task=walk body=myolegs env.backend=warp env.num_worlds=8 device=cpu``, tiny."""
     from sms.training.checkpoint import latest_checkpoint
 
+    summary = _train_tiny(tmp_path, "+task=walk", "body=myolegs", "env.num_worlds=8", frames=48, batch=16)
+    assert summary["frames"] == 48 and summary["updates"] > 0
     assert latest_checkpoint(tmp_path / "run") is not None
 
 
@@ -435,17 +440,8 @@ def test_each_eye_agrees_with_the_composer_render(eyes_pair):
 def test_manip_trains_on_warp_with_vision(tmp_path):
     """``python -m sms.train +task=manip body=sms_human env.backend=warp env.num_worlds=2 device=cpu``, tiny:
     the frozen CNN encodes the warp eyes' images into the replay buffer."""
-    import ast
-
-    res = _cli("+task=manip", "body=sms_human", "env.backend=warp", "env.num_worlds=2", "device=cpu", "+stage=1",
-               f"run_dir={tmp_path / 'run'}", "collector.total_frames=16", "collector.frames_per_batch=8",
-               "collector.init_random_frames=8", "optim.batch_size=8", "replay_buffer.size=100",
-               "logger.progress_bar=false", "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]",
-               "model.encoder.out_features=8", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
-    done = [ln for ln in (tmp_path / "run" / "train.log").read_text().splitlines() if "done: " in ln]
-    summary = ast.literal_eval(done[-1].split("done: ", 1)[1])
-    assert summary["stage1"]["frames"] == 16 and summary["stage1"]["updates"] > 0
+    summary = _train_tiny(tmp_path, "+task=manip", "body=sms_human", "env.num_worlds=2", frames=16, batch=8)
+    assert summary["frames"] == 16 and summary["updates"] > 0
     import json
 
     obs = json.loads((tmp_path / "run" / "replay" / "observation" / "meta.json").read_text())
