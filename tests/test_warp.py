@@ -243,13 +243,20 @@ def test_a_refused_feature_is_named_in_one_line():
     assert "\n" not in str(info.value)
 
 
-def test_make_env_rejects_bad_backend_options():
+def test_sms_make_env_picks_the_backend_and_rejects_bad_options():
+    import sms
+
+    env = sms.make_env("reach", backend="warp", num_worlds=2)
+    assert type(env).__name__ == "WarpEnv" and env.batch_size == torch.Size([2])
+    env.close()
     with pytest.raises(ValueError, match="valid choices: composer, warp"):
-        make_env("reach", backend="mjx")
+        sms.make_env("reach", backend="mjx")
     with pytest.raises(ValueError, match="at least 1"):
-        make_env("reach", backend="warp", num_worlds=0)
+        sms.make_env("reach", backend="warp", num_worlds=0)
     with pytest.raises(ValueError, match="num_worlds"):
-        make_env("reach", num_worlds=4)
+        sms.make_env("reach", num_worlds=4)
+    with pytest.raises(ValueError, match="num_envs must be 1"):
+        sms.make_env("reach", backend="warp", num_envs=2)
 
 
 def _cli(*args, cwd, pre=""):

@@ -42,7 +42,7 @@ from sms import compat
 from sms.envs.tasks.base import FAULTS, step_outcome  # FAULTS: the reasons, code = index + 1
 
 ACTION_KEY = ("action", "excitation")
-#: the simulation backends of :func:`make_env` and ``env.backend`` (``sms.config.ENV_BACKENDS`` lists the same)
+#: the simulation backends of :func:`sms.make_env` and ``env.backend`` (``sms.config.ENV_BACKENDS`` lists the same)
 ENV_BACKENDS = ("composer", "warp")
 #: the action key of ``make_env(..., flat_action=True)``: TorchRL's default, what its stock modules and losses read
 FLAT_ACTION_KEY = "action"
@@ -395,15 +395,10 @@ def make_env(
     parallel: bool = True,
     device: str = "cpu",
     flat_action: bool = False,
-    backend: str = "composer",
-    num_worlds: int = 1,
     **overrides,
 ) -> EnvBase:
-    """A seeded TorchRL env for ``task`` at curriculum ``stage`` (1-based) on ``body``.
-
-    ``backend="warp"``: one :class:`~sms.envs.warp.WarpEnv` of ``num_worlds`` worlds stepped at once by
-    MuJoCo Warp on ``device`` (``batch_size=[num_worlds]``, the same keys and specs; ``num_envs`` must
-    be 1).  ``backend="composer"`` (the default): composer envs, one per process above ``num_envs=1``.
+    """A seeded TorchRL env for ``task`` at curriculum ``stage`` (1-based) on ``body`` (the composer backend;
+    :func:`sms.make_env` also builds the MuJoCo Warp one).
 
     ``num_envs > 1`` gives a ``ParallelEnv`` (one process per env; ``parallel=False``
     gives a ``SerialEnv``; :func:`parallel_env`). ``flat_action=True`` puts the excitation
@@ -412,17 +407,6 @@ def make_env(
     :func:`vector_observation_keys` for ``CatTensors``).  ``overrides`` are task options
     (e.g. ``time_limit``).
     """
-    if backend not in ENV_BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid choices: {', '.join(ENV_BACKENDS)}")
-    if backend == "warp":
-        if num_envs != 1:
-            raise ValueError(f"num_envs must be 1 with backend='warp' (its worlds are num_worlds), got {num_envs}")
-        from sms.envs.warp import make_warp_env
-
-        return make_warp_env(task, stage=stage, body=body, num_worlds=num_worlds, seed=seed, device=device,
-                             flat_action=flat_action, **overrides)
-    if num_worlds != 1:
-        raise ValueError(f"num_worlds is an option of backend='warp' (composer: num_envs), got {num_worlds}")
     factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides), device=device,
                          flat_action=flat_action)
     if num_envs == 1:
