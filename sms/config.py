@@ -70,8 +70,9 @@ class OptimConfig:
 
 @dataclasses.dataclass
 class ReplayBufferConfig:
-    size: int = 1_000_000  # capacity in transitions (memmap on disk, shared by all stages)
+    size: int = 1_000_000  # capacity in transitions (shared by all stages)
     prefetch: int = 0  # batches sampled ahead in a background thread (0: off)
+    device: Optional[str] = None  # null: a memmap on disk; cpu, cuda[:N]: in memory on that device (the GPU regime)
 
 
 @dataclasses.dataclass
@@ -276,6 +277,9 @@ def validate(cfg: TrainConfig) -> None:
         ("optim.max_grad_norm", cfg.optim.max_grad_norm,
          cfg.optim.max_grad_norm is None or cfg.optim.max_grad_norm > 0, "positive or null"),
         ("replay_buffer.size", cfg.replay_buffer.size, cfg.replay_buffer.size >= 1, "at least 1"),
+        ("replay_buffer.device", cfg.replay_buffer.device,
+         cfg.replay_buffer.device is None or _device_available(cfg.replay_buffer.device),
+         "null (a memmap on disk), cpu, or cuda / cuda:N when this machine has a CUDA GPU"),
         ("replay_buffer.prefetch", cfg.replay_buffer.prefetch, cfg.replay_buffer.prefetch >= 0, "0 or more"),
         ("task.time_limit", cfg.task.time_limit, cfg.task.time_limit is None or cfg.task.time_limit > 0,
          "positive or null"),

@@ -189,3 +189,38 @@ def test_entry_points_render_and_import_torch_without_crashing(tmp_path, module)
     assert info["counts"]["muscle_tendon_units"] == 63
     if module == "sms.demo":
         assert out.stat().st_size > 1000
+
+
+def test_replay_buffer_device_keeps_the_buffer_in_memory_and_checkpoints_it(tmp_path):
+    """``replay_buffer.device=cpu``: a buffer in memory (no memmap under ``replay/``) that a resumed stage
+    refills from the checkpoint, as the memmap default does."""
+    from torchrl.data import LazyMemmapStorage, LazyTensorStorage
+
+    from sms.config import register_configs, to_typed
+    from sms.curricula import Curriculum
+    from sms.training import Trainer
+
+    def trainer(run, *extra):
+        from hydra import compose, initialize_config_module
+
+        register_configs()
+        with initialize_config_module("sms.conf", version_base=None):
+            cfg = to_typed(compose("config", overrides=[
+                "+task=reach", f"run_dir={run}", "collector.init_random_frames=20", "collector.frames_per_batch=20",
+                "optim.batch_size=16", "replay_buffer.size=500", "logger.progress_bar=false",
+                "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]", "model.encoder.out_features=8",
+                "curriculum.stages.0.advance.frames=40", *extra]))
+        cur = Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
+        return Trainer(cfg, cur, run, stage=1)
+
+    memory = trainer(tmp_path / "mem", "replay_buffer.device=cpu")
+    assert isinstance(memory.buffer.storage, LazyTensorStorage)
+    assert not isinstance(memory.buffer.storage, LazyMemmapStorage)
+    memory.run()
+    assert len(memory.buffer) == 40 and not list((tmp_path / "mem" / "replay").glob("**/*.memmap"))
+    again = trainer(tmp_path / "mem", "replay_buffer.device=cpu")
+    assert len(again.buffer) == 40
+    torch.testing.assert_close(again.buffer.storage.get(slice(0, 40))["observation", "target"],
+                               memory.buffer.storage.get(slice(0, 40))["observation", "target"])
+    default = trainer(tmp_path / "disk")
+    assert isinstance(default.buffer.storage, LazyMemmapStorage)

@@ -19,8 +19,10 @@ name: default        # experiment name: the run directory is runs/<task>/<name>
 run_dir: ${hydra:runtime.output_dir}  # where config, logs, checkpoints and replay buffer go
 
 env:
-  num_envs: 1        # environments per collector (a ParallelEnv above 1)
+  num_envs: 1        # environments per collector (a ParallelEnv above 1; composer backend)
   parallel: true     # processes (ParallelEnv) or one process (SerialEnv) when num_envs > 1
+  backend: composer  # composer (C MuJoCo, one world per env) or warp (MuJoCo Warp: num_worlds at once on `device`)
+  num_worlds: 1      # warp: worlds stepped at once in one batched env (composer: must be 1)
 
 collector:
   total_frames: null         # cap on every stage: it ends at min(this, its advance.frames), in whole batches (null: advance.frames)
@@ -39,8 +41,9 @@ optim:
   max_grad_norm: null        # gradient clipping norm (null: none)
 
 replay_buffer:
-  size: 1000000              # capacity in transitions (sparse memmap on disk), shared by all stages
+  size: 1000000              # capacity in transitions, shared by all stages
   prefetch: 0                # batches sampled ahead in a background thread
+  device: null               # null: a sparse memmap on disk; cpu, cuda[:N]: in memory on that device
 
 checkpoint:
   interval: 10000            # frames between checkpoints (plus one at the end of each stage)

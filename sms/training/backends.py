@@ -83,7 +83,7 @@ def make_collector(cfg: TrainConfig, env, policy: WarmupPolicy, total_frames: in
         auto_register_policy_transforms=False,
         env_device=cfg.device if cfg.env.backend == "warp" else "cpu",  # (warp: the worlds live on `device`)
         policy_device=cfg.device,
-        storing_device="cpu",
+        storing_device=cfg.replay_buffer.device or "cpu",  # (a buffer on the GPU: batches stay there)
     )
 
 

@@ -3,7 +3,7 @@
 ``make_environment`` builds every environment (the probe, collection, evaluation),
 ``make_visual_encoder`` the frozen CNN of a visual ``model.encoder``, ``make_grouping``
 the muscle grouping, ``make_agent`` the hierarchical SAC agent (sized from the env's
-specs), ``make_replay_buffer`` the memmap buffer shared by all stages;
+specs), ``make_replay_buffer`` the replay buffer shared by all stages;
 ``calibration_samples`` and ``set_threads`` are what the trainer calls around them.
 """
 from __future__ import annotations
@@ -175,18 +175,23 @@ def make_agent(cfg: TrainConfig, env, grouping, input_samples: TensorDictBase | 
 
 def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelabel,
                        generator: torch.Generator | None = None):
-    """One memmap buffer for every stage; ``relabel`` recomputes rewards when sampling.
+    """One buffer for every stage (a memmap under ``scratch_dir``, or in memory on ``replay_buffer.device``);
+    ``relabel`` recomputes rewards when sampling.
 
     ``generator`` drives the sampler (its state goes into checkpoints, so that a
     resumed run samples the batches an uninterrupted one does).
     """
-    from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+    from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 
     # The scratch memmaps are working state: checkpoints hold the buffer's contents.
     shutil.rmtree(scratch_dir, ignore_errors=True)
-    scratch_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.replay_buffer.device is None:
+        scratch_dir.mkdir(parents=True, exist_ok=True)
+        storage = LazyMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir))
+    else:  # in memory on a device: no disk, no host round trip on a GPU (replay_buffer.device)
+        storage = LazyTensorStorage(cfg.replay_buffer.size, device=cfg.replay_buffer.device)
     return TensorDictReplayBuffer(
-        storage=LazyMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir)),
+        storage=storage,
         batch_size=cfg.optim.batch_size,
         prefetch=cfg.replay_buffer.prefetch or None,
         transform=relabel,

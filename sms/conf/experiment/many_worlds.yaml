@@ -21,5 +21,6 @@ optim:
   target_update_polyak: 0.9      # tau = 0.1
 replay_buffer:
   size: 4194304                  # 1,024 steps of every world
+  device: ${device}              # in memory on the learner's device (walk on myolegs: ~2.5 kB a transition)
 checkpoint:
   interval: 4194304              # frames between checkpoints (a buffer this size is GBs on disk)
