@@ -91,7 +91,7 @@ class WarpEnv(EnvBase):
         self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
         self._time = torch.zeros(n, dtype=torch.float64, device=self.device)
         self._last: TensorDictBase | None = None
-        self.fault_counts: dict[str, int] = dict.fromkeys(FAULTS, 0)
+        self._fault_tally = torch.zeros(len(FAULTS), dtype=torch.int64, device=self.device)
 
     # ------------------------------------------------------------------ specs
     @property
@@ -193,7 +193,7 @@ class WarpEnv(EnvBase):
         no = torch.zeros(n, dtype=torch.bool, device=self.device)
         tracking = self._batched.tracking_error(self._view)
         fresh = self._assemble(obs, inputs, terms, None, zeros, code, no, no, tracking)
-        if self._last is not None and not bool(mask.all()):
+        if self._last is not None and not bool(mask.all()):  # (a reset, not a step: one host read is fine)
             keep = self._last.select(*fresh.keys(include_nested=True, leaves_only=True))
             m = mask.reshape(n, 1)
             fresh = fresh.apply(lambda new, old: torch.where(m.reshape(n, *([1] * (new.dim() - 1))), new, old), keep)
@@ -272,10 +272,14 @@ class WarpEnv(EnvBase):
         for mask, reason in sorted(reasons, key=lambda r: 0 if r[1] == "non_finite_action" else _FAULT_CODE[r[1]]):
             new = mask & (code == 0)
             code[new] = _FAULT_CODE[reason]
-            count = int(new.sum())
-            if count:
-                self.fault_counts[reason] += count
+        # counted on the device (no host round trip in a step): codes 1..len(FAULTS)
+        self._fault_tally += torch.bincount(code, minlength=len(FAULTS) + 1)[1:]
         return code
+
+    @property
+    def fault_counts(self) -> dict[str, int]:
+        """Faults of all worlds so far, per reason (as ``ComposerEnv.fault_counts``; read from the device)."""
+        return dict(zip(FAULTS, self._fault_tally.tolist()))
 
     def _set_seed(self, seed: int | None) -> None:
         seed = 0 if seed is None else int(seed)

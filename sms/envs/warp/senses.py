@@ -164,23 +164,23 @@ class SensePipeline:
         """
         out = {}
         every = worlds if worlds is not None else torch.ones_like(steps, dtype=torch.bool)
+        # (masks through torch.where, not boolean indexing: no host round trip on a GPU)
         for name in self.readers:
             u, d = self._interval[name], self._delay[name]
             update = every & (steps % u == 0) if u > 1 else every
             value = self._sense(name, view)
             held = self._held[name]
-            held[update] = value[update]
+            shape = (-1, *([1] * (held.dim() - 1)))
+            held.copy_(torch.where(update.reshape(shape), value.to(held.dtype), held))
             if d == 0:
                 out[name] = held.clone()
                 continue
             ring = self._ring[name]
-            fresh = every & (steps == 0)
-            ring[fresh] = 0.0
+            rows = torch.arange(ring.shape[0], device=ring.device)
+            fresh = (every & (steps == 0)).reshape(-1, *([1] * (ring.dim() - 1)))
+            ring.copy_(torch.where(fresh, torch.zeros_like(ring), ring))
             slot = (steps % (d + 1)).long()
-            rows = torch.nonzero(every).squeeze(-1)
-            ring[rows, slot[rows]] = held[rows]
-            read_slot = ((steps - d) % (d + 1)).long()
-            past = ring[torch.arange(ring.shape[0], device=ring.device), read_slot]
-            out[name] = torch.where((steps >= d).reshape(-1, *([1] * (past.dim() - 1))), past,
-                                    torch.zeros_like(past))
+            ring[rows, slot] = torch.where(every.reshape(shape), held, ring[rows, slot])
+            past = ring[rows, ((steps - d) % (d + 1)).long()]
+            out[name] = torch.where((steps >= d).reshape(shape), past, torch.zeros_like(past))
         return out
