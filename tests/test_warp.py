@@ -24,6 +24,8 @@ from sms.envs.torchrl import make_env  # noqa: E402
 from sms.envs.warp import make_warp_env  # noqa: E402
 
 STEPS = 20
+#: where the warp worlds run: warp's CPU device here; ``SMS_WARP_DEVICE=cuda`` on a GPU (bench/device_check.sh)
+DEVICE = os.environ.get("SMS_WARP_DEVICE", "cpu")
 NO_VISION = {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}
 
 
@@ -48,7 +50,8 @@ SCENES = {
 #: largest error of a key over 20 steps, relative to the key's largest magnitude: the default of each
 #: task, and keys with their own bound.  Measured: reach joint_vel 3e-2 at step 5 then 1e-3, muscle_force
 #: 8e-4, distance 4e-4; walk joint_vel 1.5e-4, touch 2e-5, root_velocity 3e-4; manip joint_pos 8e-4,
-#: reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s), orientation 4e-5 rad absolute.  bike drifts within the first substep: mujoco_warp 4.0.0 gives a weld to a body without
+#: reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s), orientation 4e-5 rad absolute.  bike drifts
+#: within the first substep: mujoco_warp 4.0.0 gives a weld to a body without
 #: joints of its own its weld parent's inverse weight (the saddle, the grips: ``_equality_weld`` overwrites
 #: ``body1`` with ``body_weldid[body1]`` before reading ``body_invweight0``), so those rows' damping
 #: differs from C MuJoCo's (saddle 119.8 against 139.5); measured after 20 steps: joint_pos 2.3e-2,
@@ -71,7 +74,7 @@ def _keys(td):
 @pytest.fixture(scope="module", params=sorted(SCENES))
 def pair(request):
     task, body, stage, options = SCENES[request.param]
-    warp = make_warp_env(task, stage=stage, body=body, num_worlds=2, seed=0, **options)
+    warp = make_warp_env(task, stage=stage, body=body, num_worlds=2, seed=0, **options, device=DEVICE)
     composer = [make_env(task, stage=stage, body=body, seed=i, **options) for i in range(2)]
     yield request.param, warp, composer
     warp.close()
@@ -83,16 +86,16 @@ def _rollout(warp, composer, steps=STEPS, seed=0):
     """Both backends from a reset, driven by the same random excitations: lists of per-step tensordicts."""
     g = torch.Generator().manual_seed(seed)
     tw, tc = warp.reset(), [c.reset() for c in composer]
-    out_w, out_c = [tw.clone()], [torch.stack([t.clone() for t in tc])]
+    out_w, out_c = [tw.clone().cpu()], [torch.stack([t.clone() for t in tc])]
     for _ in range(steps):
         a = torch.rand(warp.num_worlds, warp.n_units, generator=g)
-        tw["action", "excitation"] = a
+        tw["action", "excitation"] = a.to(warp.device)
         nw = warp.step(tw)["next"]
         ncs = []
         for i, c in enumerate(composer):
             tc[i]["action", "excitation"] = a[i]
             ncs.append(c.step(tc[i])["next"])
-        out_w.append(nw.clone())
+        out_w.append(nw.clone().cpu())
         out_c.append(torch.stack([n.clone() for n in ncs]))
         tw, tc = nw.clone(), [n.clone() for n in ncs]
     return out_w, out_c
@@ -140,19 +143,19 @@ def _drive(env, actions, reset_world_at=None):
     outs = []
     for k, a in enumerate(actions):
         if reset_world_at is not None and k == reset_world_at[0]:
-            mask = torch.zeros(env.num_worlds, 1, dtype=torch.bool)
+            mask = torch.zeros(env.num_worlds, 1, dtype=torch.bool, device=env.device)
             mask[reset_world_at[1]] = True
-            td.update(env.reset(TensorDict({"_reset": mask}, batch_size=[env.num_worlds])))
-        td["action", "excitation"] = a
+            td.update(env.reset(TensorDict({"_reset": mask}, batch_size=[env.num_worlds], device=env.device)))
+        td["action", "excitation"] = a.to(env.device)
         nxt = env.step(td)["next"]
-        outs.append(nxt.clone())
+        outs.append(nxt.clone().cpu())
         td = nxt.clone()
     return outs
 
 
 def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
-    a = make_warp_env("reach", num_worlds=3, seed=5)
-    b = make_warp_env("reach", num_worlds=3, seed=5)
+    a = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE)
+    b = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE)
     actions = torch.rand(6, 3, a.n_units, generator=torch.Generator().manual_seed(1))
     plain = _drive(a, actions)
     again = _drive(b, actions)
@@ -165,7 +168,7 @@ def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
             assert (x[w] == y[w]).all(), f"world {w} changed at step {k} by resetting world 1"
     # world 1 started a new episode: its observation differs from the uninterrupted one
     assert not torch.equal(plain[3]["observation", "joint_vel"][1], partial[3]["observation", "joint_vel"][1])
-    c = make_warp_env("reach", num_worlds=3, seed=6)
+    c = make_warp_env("reach", num_worlds=3, seed=6, device=DEVICE)
     other = _drive(c, actions[:1])
     assert not torch.equal(other[0]["observation", "target"], plain[0]["observation", "target"])
     for env in (a, b, c):
@@ -173,8 +176,8 @@ def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
 
 
 def test_a_nan_excitation_is_that_worlds_fault_only():
-    env = make_warp_env("reach", num_worlds=2, seed=0)
-    ref = make_warp_env("reach", num_worlds=2, seed=0)
+    env = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE)
+    ref = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE)
     actions = torch.rand(3, 2, env.n_units, generator=torch.Generator().manual_seed(2))
     bad = actions.clone()
     bad[1, 1, 7] = float("nan")
@@ -194,7 +197,7 @@ def test_a_nan_excitation_is_that_worlds_fault_only():
 def test_check_env_specs_and_episode_end_by_the_time_limit():
     from torchrl.envs.utils import check_env_specs
 
-    env = make_warp_env("reach", num_worlds=2, seed=0, time_limit=0.1)  # 5 control steps
+    env = make_warp_env("reach", num_worlds=2, seed=0, time_limit=0.1, device=DEVICE)  # 5 control steps
     check_env_specs(env)
     roll = env.rollout(8, break_when_any_done=False)
     truncated = roll["next", "truncated"][..., 0]
@@ -204,7 +207,7 @@ def test_check_env_specs_and_episode_end_by_the_time_limit():
 
 def test_sense_delay_and_interval_match_composer():
     senses = {"joint_pos": {"delay": 2}, "muscle_length": {"update_interval": 3}}
-    warp = make_warp_env("reach", num_worlds=1, seed=0, senses=senses)
+    warp = make_warp_env("reach", num_worlds=1, seed=0, senses=senses, device=DEVICE)
     comp = [make_env("reach", seed=0, senses=senses)]
     out_w, out_c = _rollout(warp, comp, steps=7)
     for key in (("observation", "joint_pos"), ("observation", "muscle_length")):
@@ -340,7 +343,8 @@ def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
 def test_captured_steps_replay_the_same_numbers_as_launches():
     """``capture=True`` (the default) replays recorded warp graphs after the first step; ``False`` launches
     kernel by kernel: bit-identical rollouts, and only the first records graphs."""
-    envs = [make_warp_env("walk", body="myolegs", num_worlds=2, seed=1, capture=c) for c in (True, False)]
+    envs = [make_warp_env("walk", body="myolegs", num_worlds=2, seed=1, capture=c, device=DEVICE)
+            for c in (True, False)]
     actions = torch.rand(4, 2, envs[0].n_units, generator=torch.Generator().manual_seed(3))
     captured, launched = (_drive(e, actions) for e in envs)
     for k, (x, y) in enumerate(zip(captured, launched)):
@@ -357,8 +361,8 @@ def test_episodes_of_every_world_count_for_the_curriculum():
 
     from sms.curricula import EpisodeStats
 
-    env = TransformedEnv(make_warp_env("reach", num_worlds=3, seed=0, time_limit=0.1), Compose(StepCounter(),
-                                                                                             RewardSum()))
+    env = TransformedEnv(make_warp_env("reach", num_worlds=3, seed=0, time_limit=0.1, device=DEVICE),
+                         Compose(StepCounter(), RewardSum()))
     roll = env.rollout(7, break_when_any_done=False)  # every world ends at its 5th step
     stats = EpisodeStats()
     assert stats.update(roll) == 3 and stats.episodes == 3
@@ -385,8 +389,8 @@ def test_the_many_worlds_preset_is_fastsacs_regime():
 
 def test_sense_noise_has_its_std_and_follows_the_seed():
     senses = {"joint_pos": {"noise_std": 0.05}}
-    clean = make_warp_env("reach", num_worlds=2, seed=0)
-    noisy = [make_warp_env("reach", num_worlds=2, seed=s, senses=senses) for s in (0, 0, 1)]
+    clean = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE)
+    noisy = [make_warp_env("reach", num_worlds=2, seed=s, senses=senses, device=DEVICE) for s in (0, 0, 1)]
     actions = torch.rand(3, 2, clean.n_units, generator=torch.Generator().manual_seed(4))
     base = _drive(clean, actions)
     runs = [_drive(e, actions) for e in noisy]
@@ -416,7 +420,7 @@ def test_torch_foveation_is_the_opencv_foveation():
 
 @pytest.fixture(scope="module")
 def eyes_pair():
-    warp = make_warp_env("manip", num_worlds=2, seed=0)
+    warp = make_warp_env("manip", num_worlds=2, seed=0, device=DEVICE)
     composer = [make_env("manip", seed=i) for i in range(2)]
     yield warp, composer
     warp.close()
@@ -454,3 +458,18 @@ def test_manip_trains_on_warp_with_vision(tmp_path):
     obs = json.loads((tmp_path / "run" / "replay" / "observation" / "meta.json").read_text())
     assert obs["vision_left_features"]["shape"][-1] == 1280  # EfficientNet-Lite0's features, not images
     assert not any(k.startswith("vision_left") and k != "vision_left_features" for k in obs)
+
+
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="a GPU check (SMS_WARP_DEVICE=cuda)")
+def test_a_step_on_the_gpu_has_no_host_round_trip():
+    env = make_warp_env("walk", body="myolegs", num_worlds=4, seed=0, device=DEVICE)
+    td = env.reset()
+    td["action", "excitation"] = torch.rand(4, env.n_units, device=env.device)
+    env._step(td)  # (the first step records the graphs)
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        env._step(td)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    env.close()

@@ -155,7 +155,8 @@ class WarpPhysics:
 
     def view(self, name: str) -> torch.Tensor:
         """The data array ``name`` as a ``(num_worlds, ...)`` torch tensor sharing its memory (vec3: ``(..., 3)``);
-        a dotted name reads a field of a nested struct (``"contact.geom"``: contacts of all worlds, ``nacon`` in use)."""
+        a dotted name reads a field of a nested struct (``"contact.geom"``: the contacts of all worlds, ``nacon``
+        of them in use)."""
         v = self._views.get(name)
         if v is None:
             obj = self.data
