@@ -7,7 +7,10 @@ Two policies, the same options (``python -m sms.evaluate --help`` lists them, :d
   its task at the given curriculum stage (default: the checkpoint's);
 * ``policy=reference`` with ``+task=NAME``: a kinematic replay of the task's motion reference
   (:mod:`sms.evaluation.replay`), optionally built with ``+task.options.NAME=VALUE`` (e.g. walk's
-  ``cadence_scale``).
+  ``cadence_scale``);
+* ``policy=zero`` / ``policy=random`` with ``+task=NAME``: the baselines a trained policy must beat, every
+  unit's excitation 0 (the body at rest) or uniform in [0, 1] at every step, on the same env and with the
+  same metrics as a trained policy (default ``out``: ``runs/<task>/<policy>``).
 
 Either prints one JSON object (trained: success rate, mean return and episode length, and the
 mean of every reward term; a task's own measures under ``task_metrics``) and writes into ``out``
@@ -132,21 +135,28 @@ _KEYS = ("run_dir", "episodes", "stage", "video", "task", "policy", "out", "thre
 #: the video formats ``write_video`` writes (MP4 through OpenCV, GIF through imageio)
 VIDEO_SUFFIXES = (".mp4", ".gif")
 USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR  [episodes=20] [stage=N] [out=DIR] [video=PATH|none] [threads=1]
-       python -m sms.evaluate +task=NAME policy=reference [body=NAME] [episodes=20] [stage=N] [out=DIR]
+       python -m sms.evaluate +task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
                               [video=PATH|none] [threads=1] [+task.options.NAME=VALUE ...]
 
   run_dir   a training run directory: its latest checkpoint is evaluated (policy=trained, the default)
   task      the task (policy=reference: the task whose motion reference is replayed; with a run: must be its task)
-  policy    trained (a run's checkpoint) or reference (a kinematic replay of the task's motion reference)
+  policy    trained (a run's checkpoint), reference (a kinematic replay of the task's motion reference), or
+            the baselines zero (every excitation 0) and random (every excitation uniform in [0, 1])
   body      the body (policy=reference: default the task's; with a run: must be its body)
   episodes  number of episodes (default 20)
   stage     curriculum stage of the evaluated env (default: the checkpoint's stage; reference: the first stage
-            in which the reference plays at real time)
+            in which the reference plays at real time; zero, random: 1)
   out       where metrics.json, the figures and the video go (default: the run directory; reference:
             runs/<task>/reference)
   video     the video of the first episodes: a path ending in .mp4 or .gif (default OUT/episode.mp4), or none
   threads   torch threads of this process (default 1)
   +task.options.NAME=VALUE  a task option of the replayed task (policy=reference only; YAML values)"""
+
+#: the baseline policies of ``policy=``: each unit's excitation from the batch shape and unit count
+BASELINES = {
+    "zero": lambda shape, n: torch.zeros(*shape, n),
+    "random": lambda shape, n: torch.rand(*shape, n),
+}
 
 
 @dataclasses.dataclass
@@ -223,8 +233,8 @@ def parse(argv: list[str]) -> Request:
         raise SystemExit(0)
     args = _args(argv)
     policy = args.get("policy", "trained")
-    if policy not in ("trained", "reference"):
-        cli_error(f"unknown policy {policy!r}; valid choices: trained, reference")
+    if policy not in ("trained", "reference", *BASELINES):
+        cli_error(f"unknown policy {policy!r}; valid choices: trained, reference, {', '.join(BASELINES)}")
     try:
         episodes = int(args.get("episodes", 20))
         stage = int(args["stage"]) if "stage" in args else None
@@ -243,17 +253,20 @@ def parse(argv: list[str]) -> Request:
         if body not in body_names() and not Path(body).is_file():
             cli_error(f"unknown body {body!r} (not a registry name nor a file); valid choices: "
                       f"{', '.join(body_names())}")
-    if policy == "reference":
+    if policy != "trained":
+        what = "a task with a motion reference, e.g. walk" if policy == "reference" else "the task to run it on"
         if task is None:
-            cli_error("policy=reference needs +task=<name> (a task with a motion reference, e.g. walk)")
+            cli_error(f"policy={policy} needs +task=<name> ({what})")
         if "run_dir" in args:
-            cli_error("policy=reference replays the task's reference: run_dir names a trained run (drop one of them)")
+            cli_error(f"policy={policy} evaluates no trained policy: run_dir names a trained run (drop one of them)")
+        if options and policy != "reference":
+            cli_error(f"task.options.* apply to policy=reference only, not policy={policy}")
         from sms.envs.tasks import task_names
 
         if task not in task_names():
             cli_error(f"unknown task {task!r}; valid choices: {', '.join(task_names())}")
         curriculum = load_curriculum(task)
-        run_dir, out = None, Path(args.get("out") or Path("runs") / task / "reference")
+        run_dir, out = None, Path(args.get("out") or Path("runs") / task / policy)
     else:
         if options:
             cli_error("task.options.* apply to policy=reference only (a trained run keeps its own task options)")
@@ -281,22 +294,17 @@ def parse(argv: list[str]) -> Request:
     return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options)
 
 
-def run_trained(req: Request) -> dict[str, Any]:
-    """Evaluate the latest checkpoint of ``req.run_dir``; write ``metrics.json``, ``episodes.png`` and the
-    video into ``req.out``."""
-    _, agent, env = load_trained(req.run_dir, req.stage)
+def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[str, Any]:
+    """``evaluate`` ``actor`` on ``env`` for ``req``: the result with ``episodes.png`` and the video in
+    ``req.out``; closes ``env``."""
     req.out.mkdir(parents=True, exist_ok=True)
     frames: list | None = None if req.video is None else []
     traces: list = []
-    from sms.evaluation import evaluator_for
-
-    has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
-    result = evaluate(agent.actor, env, episodes=req.episodes, frames=frames, render_episodes=1 if has_report else 3,
+    result = evaluate(actor, env, episodes=req.episodes, frames=frames, render_episodes=render_episodes,
                       out_dir=req.out, traces=traces)
     from sms.evaluation.episodes import episodes_figure
 
-    result["figure"] = episodes_figure(traces, env.task.control_timestep, req.out / "episodes.png",
-                                       title=f"{req.run_dir.name}: {req.episodes} deterministic episodes")
+    result["figure"] = episodes_figure(traces, env.task.control_timestep, req.out / "episodes.png", title=title)
     if frames:
         from sms.evaluation.video import write_video
 
@@ -305,9 +313,40 @@ def run_trained(req: Request) -> dict[str, Any]:
     return result
 
 
+def run_trained(req: Request) -> dict[str, Any]:
+    """Evaluate the latest checkpoint of ``req.run_dir``; write ``metrics.json``, ``episodes.png`` and the
+    video into ``req.out``."""
+    from sms.evaluation import evaluator_for
+
+    _, agent, env = load_trained(req.run_dir, req.stage)
+    has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
+    return _report(agent.actor, env, req, f"{req.run_dir.name}: {req.episodes} deterministic episodes",
+                   render_episodes=1 if has_report else 3)
+
+
+def run_baseline(req: Request) -> dict[str, Any]:
+    """``policy=zero`` or ``random`` on the task's env at ``req.stage`` (default 1): the metrics, figures and
+    video of :func:`run_trained` for a policy that ignores what it senses."""
+    from sms.envs.torchrl import ACTION_KEY, make_env
+
+    env = make_env(req.task, stage=req.stage or 1, body=req.body, seed=10_000)
+    draw = BASELINES[req.policy]
+
+    def actor(td):
+        return td.set(ACTION_KEY, draw(td.batch_size, env.n_units))
+
+    result = _report(actor, env, req, f"{req.task}: {req.episodes} episodes, excitation {req.policy}",
+                     render_episodes=1)
+    return {"policy": req.policy, **result}
+
+
 def main(argv: list[str] | None = None) -> None:
     req = parse(list(sys.argv[1:] if argv is None else argv))
     torch.set_num_threads(req.threads)  # (one: the policy is small, and more threads spin against other load)
+    if req.policy in BASELINES:
+        torch.manual_seed(10_000)  # (policy=random draws the same excitations every time)
+        write_metrics(run_baseline(req), req.out)
+        return
     if req.policy == "reference":
         from sms.evaluation.replay import main_reference
 

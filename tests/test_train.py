@@ -224,3 +224,21 @@ def test_replay_buffer_device_keeps_the_buffer_in_memory_and_checkpoints_it(tmp_
                                memory.buffer.storage.get(slice(0, 40))["observation", "target"])
     default = trainer(tmp_path / "disk")
     assert isinstance(default.buffer.storage, LazyMemmapStorage)
+
+
+def test_evaluate_baselines_zero_and_random(tmp_path):
+    """``python -m sms.evaluate +task=reach policy=zero|random``: the baselines' metrics, like a trained run's."""
+    env = dict(os.environ, MUJOCO_GL="egl")
+    results = {}
+    for policy in ("zero", "random"):
+        out = tmp_path / policy
+        res = subprocess.run([sys.executable, "-m", "sms.evaluate", "+task=reach", f"policy={policy}", "episodes=3",
+                              "video=none", f"out={out}"], env=env, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-2000:]
+        results[policy] = json.loads((out / "metrics.json").read_text())
+        assert results[policy]["episodes"] == 3 and (out / "episodes.png").is_file()
+    assert results["zero"]["reward_terms"]["effort"] == 0.0  # at rest
+    assert results["random"]["reward_terms"]["effort"] < -0.1  # E[u^2] of uniform excitation, activations lag
+    res = subprocess.run([sys.executable, "-m", "sms.evaluate", "+task=reach", "policy=zero", f"run_dir={tmp_path}"],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
