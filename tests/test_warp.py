@@ -48,21 +48,23 @@ SCENES = {
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
 #: largest error of a key over 20 steps, relative to the key's largest magnitude: the default of each
-#: task, and keys with their own bound.  Measured: reach joint_vel 3e-2 at step 5 then 1e-3, muscle_force
-#: 8e-4, distance 4e-4; walk joint_vel 1.5e-4, touch 2e-5, root_velocity 3e-4; manip joint_pos 8e-4,
-#: reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s), orientation 4e-5 rad absolute.  bike drifts
-#: within the first substep: mujoco_warp 4.0.0 gives a weld to a body without
-#: joints of its own its weld parent's inverse weight (the saddle, the grips: ``_equality_weld`` overwrites
-#: ``body1`` with ``body_weldid[body1]`` before reading ``body_invweight0``), so those rows' damping
-#: differs from C MuJoCo's (saddle 119.8 against 139.5); measured after 20 steps: joint_pos 2.3e-2,
-#: joint_vel 6.7e-2, reward terms up to 5e-2, joint_acc 0.14, hand_distance 0.12 (of ~1 mm), trunk_spin 0.21.
+#: task, and keys with their own bound, about 3x what was measured here (the drift of float32 physics
+#: with contacts depends on the CPU and compiler that run it).  Measured: reach joint_vel 3e-2 at step 5,
+#: then 1e-3, muscle_force 8e-4, distance 4e-4; walk joint_vel 1.5e-4, touch 2e-5, root_velocity 3e-4;
+#: manip joint_vel 1.3e-2, joint_pos 2.7e-3, reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s),
+#: orientation 4e-5 rad absolute.  bike drifts within the first substep: mujoco_warp 4.0.0 gives a weld
+#: to a body without joints of its own its weld parent's inverse weight (the saddle, the grips:
+#: ``_equality_weld`` overwrites ``body1`` with ``body_weldid[body1]`` before reading ``body_invweight0``),
+#: so those rows' damping differs from C MuJoCo's (saddle 119.8 against 139.5); measured after 20 steps:
+#: joint_pos 2.3e-2, joint_vel 6.7e-2, reward terms up to 5e-2, joint_acc 0.14, hand_distance 0.12 (of
+#: ~1 mm), trunk_spin 0.21.
 TOLERANCE = {
     "reach": {"default": 0.1},
     "walk": {"default": 0.02},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
-    "manip": {"default": 0.02, ("state", "object_velocity"): 0.1, ("reward_inputs", "orientation"): ("abs", 2e-4),
+    "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),
               ("reward_terms", "orientation"): ("abs", 2e-4)},
-    "bike": {"default": 0.1, ("reward_inputs", "trunk_spin"): 0.5, ("reward_inputs", "hand_distance"): 0.5,
+    "bike": {"default": 0.2, ("reward_inputs", "trunk_spin"): 0.6, ("reward_inputs", "hand_distance"): 0.5,
              ("observation", "joint_acc"): 0.5},
 }
 
