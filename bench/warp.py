@@ -26,14 +26,16 @@ import json
 import os
 import time
 
+from bench.env_overhead import WALK_NO_END
+
 SCENES = {  # task -> (body, options)
     "reach": (None, {}),
     "walk": ("myolegs", {}),
     "bike": (None, {}),
     "manip": (None, {"senses": {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}}),
 }
-#: walk's and bike's termination thresholds out of reach, as bench.env_overhead does: no episode ends in a timed block
-NO_END = {"walk": {"fall_height": -1e9, "max_keypoint_error": 1e9}}
+#: termination thresholds out of reach (bench.env_overhead's for walk): no episode ends in a timed block
+NO_END = {"walk": WALK_NO_END}
 
 
 def _rate(fn, steps: int) -> float:

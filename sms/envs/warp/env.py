@@ -89,7 +89,7 @@ class WarpEnv(EnvBase):
         self._make_specs()
         self._build_observers(cphysics)
         self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
-        self._time = torch.zeros(n, dtype=torch.float64, device=self.device)
+        self._time = self._batched.clock  # (the one float64 clock of every world: the task's measures read it)
         self._last: TensorDictBase | None = None
         self._fault_tally = torch.zeros(len(FAULTS), dtype=torch.int64, device=self.device)
 
@@ -191,7 +191,9 @@ class WarpEnv(EnvBase):
         terms = {k: zeros for k in self._terms}
         code = torch.zeros(n, dtype=torch.int64, device=self.device)
         no = torch.zeros(n, dtype=torch.bool, device=self.device)
-        tracking = self._batched.tracking_error(self._view)
+        # (the reset's reward inputs are reported as zeros, as composer does; the tracking error is measured)
+        tracking = (self._batched.tracking_error(self._view, self._batched.reward_inputs(self._view))
+                    if self._tracking else None)
         fresh = self._assemble(obs, inputs, terms, None, zeros, code, no, no, tracking)
         if self._last is not None and not bool(mask.all()):  # (a reset, not a step: one host read is fine)
             keep = self._last.select(*fresh.keys(include_nested=True, leaves_only=True))
@@ -215,7 +217,6 @@ class WarpEnv(EnvBase):
             view[i] = torch.as_tensor(state[field].reshape(view[i].shape), dtype=view.dtype, device=self.device)
         self._view("time")[i] = state["time"]
         self._time[i] = state["time"]
-        self.physics.clear_overflow()
         self._batched.capture(i, self._task, self._template.physics)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -251,7 +252,7 @@ class WarpEnv(EnvBase):
         terminated = failed
         truncated = (~ok | timeout) & ~terminated
         obs = self._observe(None)
-        tracking = self._batched.tracking_error(self._view)
+        tracking = self._batched.tracking_error(self._view, inputs) if self._tracking else None
         out = self._assemble(obs, inputs, terms, reward, success, code, terminated, truncated, tracking)
         self._last = out.exclude("reward")
         return out

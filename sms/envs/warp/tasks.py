@@ -36,8 +36,12 @@ class BatchedTask:
         self.num_worlds = int(num_worlds)
         self.device = torch.device(device)
         self.dt = float(task.control_timestep)
+        self.timestep = float(cphysics.model.opt.timestep)
         self.constraints = dict(task.constraints)
         self._act = self._index(cphysics, task.walker.actuators, "act")
+        #: each world's physics time (s), float64 as MuJoCo's ``data.time``: the env sets it at a reset and adds
+        #: one timestep per substep after each step (composer's clock: its time limit reads it too)
+        self.clock = torch.zeros(self.num_worlds, dtype=torch.float64, device=self.device)
 
     def _index(self, cphysics, elements, attribute) -> tuple[str, torch.Tensor]:
         field, index = element_index(cphysics, list(elements), attribute)
@@ -68,7 +72,9 @@ class BatchedTask:
     def reward_inputs(self, view: View) -> dict[str, torch.Tensor]:
         raise NotImplementedError
 
-    def tracking_error(self, view: View) -> torch.Tensor | None:
+    def tracking_error(self, view: View, inputs: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        """The task's ``tracking_error`` (``(num_worlds,)``), from the step's :meth:`reward_inputs` where it can
+        (None: the task has none)."""
         return None
 
 
@@ -215,8 +221,9 @@ class WalkBatch(BatchedTask):
             "pelvis_height": view("xpos")[:, self.pelvis, 2:3].to(torch.float64),
         }
 
-    def tracking_error(self, view):
-        return torch.sqrt(self._sq_errors(view)).mean(-1)
+    def tracking_error(self, view, inputs):
+        """:meth:`Walk.tracking_error`: the mean keypoint distance, the ``keypoint_mean`` input."""
+        return inputs["keypoint_mean"][:, 0]
 
 
 def _atan2_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -237,8 +244,6 @@ class BikeBatch(BatchedTask):
         f64 = dict(dtype=torch.float64, device=dev)
         self.kernel = task.kernel
         self.omega = float(task.target_omega)
-        self.timestep = float(cphysics.model.opt.timestep)
-        self.substeps = int(task.physics_steps_per_control_step)
         # The keypoints: sites and bodies (Bike.keypoints' (kind, id) pairs), put back in the reference's order.
         kinds = task.keypoint_index
         self._kp_sites = torch.as_tensor([i for k, i in kinds if k == 0], dtype=torch.int64, device=dev)
@@ -254,24 +259,17 @@ class BikeBatch(BatchedTask):
         self._hands = torch.as_tensor([int(cphysics.bind(hands[s]).element_id) for s in ("r", "l")], device=dev)
         self._grips = torch.as_tensor([int(cphysics.bind(grips[s]).element_id) for s in ("r", "l")], device=dev)
         self._grip_local = torch.as_tensor(np.stack([local.get(s, np.zeros(3)) for s in ("r", "l")]), **f64)
-        # The reference clock: physics time (float64, one timestep added per substep as MuJoCo does), the
-        # episode's start time and start crank.
-        self.time = torch.zeros(num_worlds, **f64)
+        # The reference clock: the physics time (``clock``) since the episode's start time, from its start crank.
         self.t0 = torch.zeros(num_worlds, **f64)
         self.start_crank = torch.zeros(num_worlds, **f64)
 
     def capture(self, world, task, cphysics):
-        self.time[world] = float(cphysics.data.time)
         self.t0[world] = float(task.episode_start_time)
         self.start_crank[world] = float(task.start_crank)
 
-    def after_step(self):
-        for _ in range(self.substeps):
-            self.time += self.timestep
-
     def elapsed(self) -> torch.Tensor:
         """Episode time of each world (``physics.data.time - t0``), ``(num_worlds,)``."""
-        return self.time - self.t0
+        return self.clock - self.t0
 
     def reference_crank(self, t: torch.Tensor) -> torch.Tensor:
         """The reference clock's crank angle at episode time ``t`` (:meth:`Bike.reference_crank`)."""
@@ -318,10 +316,11 @@ class BikeBatch(BatchedTask):
             "effort": self.effort(view),
         }
 
-    def tracking_error(self, view):
-        """The largest keypoint distance from the reference (m), ``(num_worlds,)``."""
+    def tracking_error(self, view, inputs):
+        """The largest keypoint distance from the reference (m), ``(num_worlds,)``, of the ``keypoints`` input."""
         ref = self.kernel.reference(self.reference_crank(self.elapsed()))
-        return torch.linalg.vector_norm(self.keypoints(view) - ref, dim=-1).amax(-1)
+        keypoints = inputs["keypoints"].reshape(self.num_worlds, -1, 3)
+        return torch.linalg.vector_norm(keypoints - ref, dim=-1).amax(-1)
 
 
 def _ids(cphysics, elements, device) -> torch.Tensor:
@@ -357,7 +356,6 @@ class ManipBatch(BatchedTask):
         self.right = torch.as_tensor(RIGHT, **f64)
         self.max_range = float(MAX_FIXATION_RANGE)
         self.rest_height = float(task.rest_height)
-        self.timestep = float(cphysics.model.opt.timestep)
         m = cphysics.model
         self._bottle = int(cphysics.bind(task.bottle.body).element_id)
         self._bottle_dof = int(cphysics.bind(mjcf.get_frame_freejoint(task.bottle.mjcf_model)).dofadr)
@@ -375,16 +373,13 @@ class ManipBatch(BatchedTask):
         self._touch = self._index(cphysics, sensors, "sensordata") if sensors else None
         self._touch_bodies = _ids(cphysics, [s.site.parent for s in sensors], dev) if sensors else None
         self._hand_bodies = _ids(cphysics, task.hand_bodies, dev)
-        # Each world's target: where it starts, which way it moves, and the physics time (float64, one
-        # timestep per substep) that its before_substep reads.
+        # Each world's target: where it starts and which way it moves.
         self.target_start = torch.zeros(num_worlds, 3, **f64)
         self.direction = torch.ones(num_worlds, **f64)
-        self.time = torch.zeros(num_worlds, **f64)
 
     def capture(self, world, task, cphysics):
         self.target_start[world] = torch.as_tensor(task.target_start, device=self.device)
         self.direction[world] = float(task.direction)
-        self.time[world] = float(cphysics.data.time)
 
     def target_position(self, time: torch.Tensor) -> torch.Tensor:
         """Where each world's target is at physics time ``time`` (:meth:`Manip.target_position`), ``(n, 3)``."""
@@ -393,12 +388,14 @@ class ManipBatch(BatchedTask):
 
     def substep_hook(self, physics):
         """Manip's ``before_substep``: the target bottle (a mocap body) moved to where it is at the physics time
-        before the substep; the clock then advances by the substep."""
+        before the substep (``clock`` at the step's start, plus one timestep per substep: the same float64
+        sums as the env's clock, which advances after the step)."""
         mocap = physics.view("mocap_pos")
+        time = self.clock.clone()
 
         def before_substep():
-            mocap[:, self._mocap] = self.target_position(self.time).to(mocap.dtype)
-            self.time += self.timestep
+            mocap[:, self._mocap] = self.target_position(time).to(mocap.dtype)
+            time.add_(self.timestep)
 
         return before_substep
 
