@@ -1,4 +1,5 @@
 """walk: rewards by construction, termination, initialisation, gait analysis on known signals, replay, training."""
+import dataclasses
 import json
 import os
 import subprocess
@@ -396,3 +397,57 @@ def test_train_with_a_malformed_reference_exit_2(tmp_path):
     lines = [ln for ln in res.stderr.splitlines() if ln.strip() and "Warning" not in ln]
     assert len(lines) == 1 and "junk.npz: not a reference .npz" in lines[0], res.stderr[-2000:]
     assert not (tmp_path / "r").exists()
+
+
+# ------------------------------------------------ stage 1: quiet stance, static activation
+def _stage1(**switches):
+    from sms.envs.tasks import build_composer_env, resolve_stage
+
+    st = resolve_stage("walk", 1)
+    st = dataclasses.replace(st, switches={**st.switches, **switches})
+    return build_composer_env("walk", stage=st, body="myolegs", seed=0)
+
+
+def _steps_up(env, excitation) -> int:
+    ts, n = env.reset(), 0
+    a = excitation(env.physics)
+    while not ts.last():
+        ts = env.step(a)
+        n += 1
+    return n
+
+
+def test_quiet_stance_is_the_reference_and_the_start():
+    env = _stage1()
+    env.reset()
+    task = env.task
+    assert task.switches == {"quiet_stance": True, "static_activation": True}  # stage 1 as configured
+    stance, clip = task.reference, task.clip
+    assert stance is not clip and stance.provenance["kind"] == "quiet stance"
+    np.testing.assert_array_equal(stance.frame(0.0).keypoints, stance.frame(1.0).keypoints)  # one still pose
+    assert np.abs(stance.frame(0.0).root_vel).max() == 0.0
+    assert task.keypoint_error(env.physics) < 1e-6  # it starts in it
+    # the stance is not a clip frame: the clip's start is 0.1-0.3 m away from it on average
+    kp = task.keypoint_positions(env.physics)
+    assert np.mean(np.linalg.norm(kp - clip.frame(0.0).keypoints[task.keypoint_reference_index], axis=1)) > 0.05
+    env.close()
+    env = _stage1(quiet_stance=False)
+    env.reset()
+    assert env.task.reference is env.task.clip
+    env.close()
+
+
+def test_static_activation_holds_the_quiet_stance_longer_than_no_activation():
+    env = _stage1()
+    env.reset()
+    act0 = env.physics.data.act.copy()
+    assert act0.max() > 0.05 and act0.max() <= 1.0 and act0.mean() < 0.5  # measured: mean 0.016, max 0.21
+    held = _steps_up(env, lambda ph: ph.data.act.copy())  # keep exciting each muscle at its initial activation
+    zero_act = _stage1(static_activation=False)
+    zero_act.reset()
+    assert np.all(zero_act.physics.data.act == 0.0)
+    limp = _steps_up(zero_act, lambda ph: np.zeros(ph.model.nu))
+    # measured on myolegs: 138 steps (2.8 s) held against 20 limp
+    assert held >= 3 * limp, (held, limp)
+    env.close()
+    zero_act.close()

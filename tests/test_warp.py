@@ -50,7 +50,7 @@ SCENES = {
 #: largest error of a key over 20 steps, relative to the key's largest magnitude: the default of each
 #: task, and keys with their own bound, about 3x what was measured here (the drift of float32 physics
 #: with contacts depends on the CPU and compiler that run it).  Measured: reach joint_vel 3e-2 at step 5,
-#: then 1e-3, muscle_force 8e-4, distance 4e-4; walk joint_vel 1.5e-4, touch 2e-5, root_velocity 3e-4;
+#: then 1e-3, muscle_force 8e-4, distance 4e-4; walk (the quiet stance of stage 1) touch 2.2e-2, joint_acc 1.1e-4, every other key below 2e-5;
 #: manip joint_vel 1.3e-2, joint_pos 2.7e-3, reward 1.5e-4, object_velocity 4e-2 (of ~1e-3 m/s),
 #: orientation 4e-5 rad absolute.  bike drifts within the first substep: mujoco_warp 4.0.0 gives a weld
 #: to a body without joints of its own its weld parent's inverse weight (the saddle, the grips:
@@ -60,7 +60,9 @@ SCENES = {
 #: ~1 mm), trunk_spin 0.21.
 TOLERANCE = {
     "reach": {"default": 0.1},
-    "walk": {"default": 0.02},
+    # (stage 1 stands on flat feet: how the weight spreads over a foot's redundant contacts is not unique,
+    # so each touch sensor's share differs between the solvers while the other keys agree to 1e-4)
+    "walk": {"default": 0.02, ("observation", "touch"): 0.07},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
     "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),
               ("reward_terms", "orientation"): ("abs", 2e-4)},

@@ -4,10 +4,13 @@
 # Non-critical joints (fingers, wrists, forearm rotation, eyes, jaw) keep a limited range in every stage.
 task: walk
 stages:
-  - name: stand                                  # hold a double-support pose of the clip and balance
+  - name: stand                                  # stand quietly and balance, from a pose the muscles hold at rest
     reward_weights: {keypoints: 1.0, joint_pose: 0.5, root_velocity: 0.0, upright: 0.5, effort: 0.5, alive: 0.5}
     constraints: {playback: 0.0, init_phase_max: 0.05, keypoint_scale: 0.20, joint_scale: 0.6,
                   max_keypoint_error: 0.35, tolerance: 0.10, noncritical_range: 0.1}
+    # the reference is the body's quiet standing pose, not a clip frame (a late double support, rear foot on
+    # its toes, which no activation holds still), and the muscles start at its static-optimisation activations
+    switches: {quiet_stance: true, static_activation: true}
     refinement: {start: 0.0, max: 0.0}           # group actions only
     advance: {frames: 200000, metric: success, threshold: 0.8, window: 50}
   - name: walk_relaxed                           # the reference plays; tracking tolerances are loose

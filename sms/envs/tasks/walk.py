@@ -18,6 +18,12 @@ Reward terms (weighted per stage in ``conf/curriculum/walk.yaml``):
 ``effort`` minus the mean squared muscle activation, ``alive`` 1 per step.
 The episode ends early on a fall (pelvis below ``fall_height``) or when the
 mean keypoint distance exceeds ``max_keypoint_error`` (the stage's tolerance).
+
+Switches (per stage): ``quiet_stance`` makes the reference, and so the start, the
+body's quiet standing pose (the neutral pose facing +x, feet flat on the floor; one
+still frame) instead of the clip; ``static_activation`` starts every muscle at the
+activation that holds the start pose at rest (static optimisation,
+:mod:`sms.envs.body.statics`) instead of 0.
 """
 from __future__ import annotations
 
@@ -79,6 +85,8 @@ class Walk(SMSTask):
         if not self._upright_bodies:
             self._upright_bodies = [self._pelvis]
         self._t = 0.0
+        self._stance = None  # the quiet standing pose as a still reference (after compiling)
+        self._static_cache: dict[bytes, np.ndarray] = {}  # start pose -> its static activations
         self._frame_memo = None  # (t, frame): the reference observable's next frame is after_step's frame
         self._views = None  # _Views of the physics in use (index arrays into its MjData)
         self.current_frame = self._reference.frame(0.0)
@@ -91,6 +99,12 @@ class Walk(SMSTask):
             obs.enabled = True
 
     # ------------------------------------------------------------- config
+    def default_switches(self):
+        return {
+            "quiet_stance": False,  # the reference is the body's quiet standing pose (one still frame), not the clip
+            "static_activation": False,  # muscles start at the activation that holds the start pose (else 0)
+        }
+
     def default_constraints(self):
         return {
             "keypoint_scale": 0.15,  # m: keypoint reward exp(-mean d^2 / scale^2)
@@ -106,6 +120,16 @@ class Walk(SMSTask):
 
     @property
     def reference(self) -> Reference:
+        """The reference the episodes track: the clip, or with ``quiet_stance`` the quiet standing pose."""
+        if self.switches.get("quiet_stance"):
+            if self._stance is None:
+                raise RuntimeError("the quiet stance is measured on the compiled body: reset the environment first")
+            return self._stance
+        return self._reference
+
+    @property
+    def clip(self) -> Reference:
+        """The motion clip (whatever the stage's ``quiet_stance``)."""
         return self._reference
 
     @property
@@ -161,11 +185,12 @@ class Walk(SMSTask):
     # ----------------------------------------------------------- geometry
     def _frame(self, t: float):
         """``reference.frame(t)``, remembered for the last ``t`` (frames are never modified)."""
+        ref = self.reference
         memo = self._frame_memo
-        if memo is not None and memo[0] == t:
+        if memo is not None and memo[0] == t and memo[2] is ref:
             return memo[1]
-        frame = self._reference.frame(t)
-        self._frame_memo = (t, frame)
+        frame = ref.frame(t)
+        self._frame_memo = (t, frame, ref)
         return frame
 
     def views(self, physics) -> "_Views":
@@ -221,6 +246,7 @@ class Walk(SMSTask):
                 left = np.diff(np.asarray(physics.bind(hips).xpos, dtype=float), axis=0)[0]
                 walker.reinitialize_pose(physics, yaw=-float(np.arctan2(-left[0], left[1])))
         self._neutral_pelvis_rot = mj_quat_to_mat(physics.bind(self._pelvis).xquat)
+        self._stance = self._quiet_stance(physics)
         # the up axis of each upright body in its own frame, from the neutral (upright) pose
         mats = np.asarray(physics.bind(self._upright_bodies).xmat, dtype=float).reshape(-1, 3, 3)
         self._up_local = np.einsum("bji,j->bi", mats, np.array([0.0, 0.0, 1.0]))
@@ -242,9 +268,42 @@ class Walk(SMSTask):
             hi = np.minimum(self._orig_range[:, 1], q0 + r)
             b.range = np.stack([np.minimum(lo, q0), np.maximum(hi, q0)], axis=1)
 
-    def set_reference_state(self, physics, t: float, velocities: bool = True) -> None:
-        """Put the body in the reference state at reference time ``t`` (pose, and velocities scaled by playback)."""
-        f = self._reference.frame(t)
+    def _quiet_stance(self, physics) -> Reference:
+        """The body's pose now (the neutral pose facing +x on the floor) as a still, two-frame reference."""
+        clip = self._reference
+        f0 = clip.frame(0.0)
+        body_q = {j.name: float(q) for j, q in zip(self._walker.joints,
+                                                    np.ravel(physics.bind(self._walker.joints).qpos))}
+        q = np.array([body_q.get(n, f0.qpos[i]) for i, n in enumerate(clip.joint_names)])
+        kp = np.array(f0.keypoints, dtype=float)
+        kp[self._kp_index] = np.asarray(physics.bind(self._kp_site_list).xpos, dtype=float)
+        pel = physics.bind(self._pelvis)
+        return Reference(dt=self.control_timestep, joint_names=list(clip.joint_names), qpos=np.stack([q, q]),
+                         root_pos=np.stack([np.array(pel.xpos, dtype=float)] * 2),
+                         root_quat=np.stack([np.array(pel.xquat, dtype=float)] * 2),
+                         keypoint_names=list(clip.keypoint_names), keypoints=np.stack([kp, kp]), loop=False,
+                         provenance={"kind": "quiet stance", "body": self._walker.body},
+                         source=f"quiet stance of {self._walker.body}")
+
+    def static_activation(self, physics) -> np.ndarray:
+        """Each actuator's activation that holds the body's present pose at rest (static optimisation)."""
+        from sms.envs.body.statics import static_activations
+
+        key = np.round(np.asarray(physics.data.qpos), 9).tobytes()
+        act = self._static_cache.get(key)
+        if act is None:
+            act = static_activations(physics.model.ptr, physics.data.ptr).activation
+            if len(self._static_cache) < 64:  # the quiet stance is one pose; clip phases are not repeated
+                self._static_cache[key] = act
+        return act
+
+    def set_reference_state(self, physics, t: float, velocities: bool = True, activation: bool = True) -> None:
+        """Put the body in the reference state at reference time ``t`` (pose, and velocities scaled by playback).
+
+        Activations are 0, or with the ``static_activation`` switch (and ``activation``) the ones that hold
+        the pose at rest.
+        """
+        f = self.reference.frame(t)
         walker = self._walker
         joints = [walker.joints[i] for i in self._all_joint_idx]
         b = physics.bind(joints)
@@ -259,17 +318,22 @@ class Walk(SMSTask):
             walker.set_velocity(physics, velocity=f.root_vel * speed, angular_velocity=f.root_angvel * speed)
         physics.data.act[:] = 0.0
         physics.forward()
+        if activation and self.switches.get("static_activation"):
+            from sms.envs.body.statics import set_activations
+
+            set_activations(physics.model.ptr, physics.data.ptr, self.static_activation(physics))
+            physics.forward()
         self.current_frame = f
 
     def replay_to(self, physics, t: float) -> None:
         """Kinematic replay: the physics set to the reference at time ``t`` (used by ``policy=reference``)."""
         self._t = float(t)
-        self.set_reference_state(physics, self._t)
+        self.set_reference_state(physics, self._t, activation=False)
 
     def initialize_episode(self, physics, random_state):
         super().initialize_episode(physics, random_state)
         phase = random_state.uniform(0.0, max(1e-9, self.constraints["init_phase_max"]))
-        self._t = float(phase * self._reference.duration)
+        self._t = float(phase * self.reference.duration)
         self.set_reference_state(physics, self._t)
 
     def after_step(self, physics, random_state):

@@ -1,0 +1,106 @@
+"""Static optimisation: the muscle activations that hold a pose at rest.
+
+The classic muscle-redundancy solution (Crowninshield & Brand 1981; OpenSim's static
+optimisation) for one pose with zero velocity and acceleration.  The equations of motion
+at rest are
+
+    qfrc_bias - qfrc_passive = M^T (g * a + b) + J^T f
+
+with ``M`` the actuators' moment arms (``nu x nv``), ``g`` and ``b`` each muscle's force
+per unit activation and its activation-independent (passive) force at this length and
+zero velocity, ``a`` the activations and ``f`` the constraint forces: contacts and joint
+limits pushing only (``f >= 0``, MuJoCo's pyramidal cone, so friction is inside the
+cone), equality constraints either way.  :func:`static_activations` finds ``0 <= a <= 1``
+and ``f`` that satisfy it in the least-squares sense with ``weight^2 |a|^2`` added (the
+least activation among the solutions; SciPy's bounded least squares).  Every degree of
+freedom counts, the free root's too: the ground must carry the body through its contacts.
+
+A pose that no activation can hold (one foot on its toes, the other in the air) gets the
+best compromise; :attr:`StaticSolution.residual` says how far it is from equilibrium.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+#: m: how far the body is lowered while solving, so that contacts touching the floor are active rows
+CONTACT_SINK = 0.002
+
+
+@dataclasses.dataclass
+class StaticSolution:
+    activation: np.ndarray  # (nu,) in [0, 1]; 0 for actuators without an activation state
+    residual: np.ndarray  # (nv,) generalised force left unbalanced (N or N m)
+
+    @property
+    def root_residual(self) -> float:
+        """Largest unbalanced force or torque on the free root (the first 6 dofs), 0 without one."""
+        return float(np.max(np.abs(self.residual[:6]))) if self.residual.size >= 6 else 0.0
+
+
+def _dense_rows(m, values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.ndarray:
+    out = np.zeros((nrow, ncol))
+    for i in range(nrow):
+        s, k = int(rowadr[i]), int(rownnz[i])
+        out[i, colind[s:s + k]] = values[s:s + k]
+    return out
+
+
+def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float = 1.0,
+                       sink: float = CONTACT_SINK, free_root: bool = True) -> StaticSolution:
+    """The activations that hold ``data``'s pose at rest (see the module docstring).
+
+    ``weight`` (N per unit activation): the activation penalty against the force residual;
+    larger gives less activation and a larger residual.  ``sink``: the free root is lowered
+    that far while solving (contacts at zero distance become active); ``data`` is left as it
+    was, velocities and activations included.
+    """
+    if weight < 0 or not np.isfinite(weight):
+        raise ValueError(f"weight must be a non-negative number, got {weight!r}")
+    saved = {k: getattr(data, k).copy() for k in ("qpos", "qvel", "act")}
+    try:
+        if free_root and model.njnt and model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE:
+            data.qpos[model.jnt_qposadr[0] + 2] -= sink
+        data.qvel[:] = 0.0
+        data.act[:] = 0.0
+        mujoco.mj_forward(model, data)
+        nu, nv, nefc = model.nu, model.nv, int(data.nefc)
+        has_act = model.actuator_actnum[:nu] > 0
+        adr = model.actuator_actadr[:nu]
+        mujoco.mj_fwdActuation(model, data)
+        f0 = data.actuator_force.copy()
+        data.act[adr[has_act]] = 1.0
+        mujoco.mj_fwdActuation(model, data)
+        gain = np.where(has_act, data.actuator_force - f0, 0.0)
+        data.act[:] = 0.0
+        moment = _dense_rows(model, data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+                             data.moment_colind, nu, nv)
+        if mujoco.mj_isSparse(model):
+            jac = _dense_rows(model, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, nefc, nv)
+        else:
+            jac = np.asarray(data.efc_J[:nefc * nv]).reshape(nefc, nv).copy()
+        bilateral = np.asarray(data.efc_type[:nefc]) == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+        target = data.qfrc_bias - data.qfrc_passive - moment.T @ f0
+        a_cols = moment.T * gain[None, :]
+        A = np.hstack([a_cols, jac.T])
+        reg = np.hstack([weight * np.eye(nu), np.zeros((nu, nefc))])
+        lo = np.concatenate([np.zeros(nu), np.where(bilateral, -np.inf, 0.0)])
+        hi = np.concatenate([np.where(has_act, 1.0, 0.0 + 1e-12), np.full(nefc, np.inf)])
+        from scipy.optimize import lsq_linear
+
+        sol = lsq_linear(np.vstack([A, reg]), np.concatenate([target, np.zeros(nu)]), bounds=(lo, hi),
+                         method="bvls")
+        act = np.where(has_act, np.clip(sol.x[:nu], 0.0, 1.0), 0.0)
+        return StaticSolution(activation=act, residual=A @ sol.x - target)
+    finally:
+        for k, v in saved.items():
+            getattr(data, k)[:] = v
+        mujoco.mj_forward(model, data)
+
+
+def set_activations(model: mujoco.MjModel, data: mujoco.MjData, activation: np.ndarray) -> None:
+    """Write per-actuator ``activation`` into ``data.act`` (actuators with an activation state)."""
+    has_act = model.actuator_actnum[:model.nu] > 0
+    data.act[model.actuator_actadr[:model.nu][has_act]] = np.asarray(activation)[has_act]

@@ -1,0 +1,54 @@
+"""Static optimisation (sms.envs.body.statics): activations that hold a pose at rest."""
+import numpy as np
+import pytest
+
+from sms.envs.body.statics import set_activations, static_activations
+
+
+@pytest.fixture(scope="module")
+def stance():
+    from sms.envs.tasks import build_composer_env
+
+    env = build_composer_env("walk", stage=1, body="myolegs", seed=0)  # stage 1: the quiet stance
+    env.reset()
+    yield env
+    env.close()
+
+
+def test_the_quiet_stance_is_held_in_equilibrium_with_the_ground_carrying_the_weight(stance):
+    m, d = stance.physics.model.ptr, stance.physics.data.ptr
+    before = {k: getattr(d, k).copy() for k in ("qpos", "qvel", "act")}
+    sol = static_activations(m, d)
+    for k, v in before.items():  # the data is left as it was
+        np.testing.assert_array_equal(getattr(d, k), v)
+    weight = float(np.sum(m.body_mass)) * 9.81
+    assert sol.root_residual < 0.02 * weight, (sol.root_residual, weight)  # the contacts carry the body
+    assert np.abs(sol.residual[6:]).max() < 5.0  # N m on each joint
+    assert np.all((sol.activation >= 0) & (sol.activation <= 1)) and sol.activation.max() > 0.05
+    # without the floor (lifted 5 cm, no contact) nothing holds the body: the weight stays unbalanced
+    d.qpos[2] += 0.05
+    try:
+        lifted = static_activations(m, d)
+    finally:
+        d.qpos[2] -= 0.05
+    assert lifted.root_residual > 0.5 * weight
+
+
+def test_the_weight_trades_activation_against_the_residual(stance):
+    m, d = stance.physics.model.ptr, stance.physics.data.ptr
+    light, heavy = static_activations(m, d, weight=10.0), static_activations(m, d, weight=0.3)
+    assert np.sum(light.activation ** 2) < np.sum(heavy.activation ** 2)
+    assert np.linalg.norm(light.residual) > np.linalg.norm(heavy.residual)
+    with pytest.raises(ValueError, match="weight"):
+        static_activations(m, d, weight=-1.0)
+
+
+def test_set_activations_writes_the_activation_states(stance):
+    m, d = stance.physics.model.ptr, stance.physics.data.ptr
+    saved = d.act.copy()
+    try:
+        a = np.linspace(0.0, 1.0, m.nu)
+        set_activations(m, d, a)
+        np.testing.assert_allclose(d.act[m.actuator_actadr], a)
+    finally:
+        d.act[:] = saved
