@@ -155,6 +155,27 @@ class SMSTask(composer.Task):
         self.constraints.update({k: float(v) for k, v in constraints.items()})
         self.switches.update(switches)
 
+    def hold_start_pose(self, physics) -> np.ndarray | None:
+        """With the stage's ``static_activation`` switch on: set every muscle's activation to the one that
+        holds the body's present pose at rest (static optimisation, :mod:`sms.envs.body.statics`) and
+        return it; otherwise leave the activations alone and return None.  Tasks call it where an
+        episode's start pose is set.  Solutions are remembered per pose (a fixed start pose is solved once).
+        """
+        if not self.switches.get("static_activation"):
+            return None
+        from sms.envs.body.statics import set_activations, static_activations
+
+        cache = self.__dict__.setdefault("_static_cache", {})
+        key = np.round(np.asarray(physics.data.qpos), 9).tobytes()
+        act = cache.get(key)
+        if act is None:
+            act = static_activations(physics.model.ptr, physics.data.ptr).activation
+            if len(cache) < 64:  # random start phases never repeat: keep the first few only
+                cache[key] = act
+        set_activations(physics.model.ptr, physics.data.ptr, act)
+        physics.forward()
+        return act
+
     @staticmethod
     def settle(physics, seconds: float) -> None:
         """Simulate ``seconds`` with zero excitation: the passive pose the body sinks into under gravity."""

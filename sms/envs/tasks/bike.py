@@ -21,6 +21,10 @@ fit (the rules and what they give are in that module's docstring):
 override the fit (``python -m sms.train +task=bike +task.options.crank_length=0.17``);
 :attr:`Bike.fit` reports what was used.
 
+The ``static_activation`` switch starts every muscle at the activation that holds the start
+pose at rest with the stage's welds (static optimisation, :mod:`sms.envs.body.statics`)
+instead of 0.
+
 Three MuJoCo weld equalities hold the rider (``saddle_weld``, ``hand_weld``,
 ``foot_weld`` switches of the stage, true or false; switched through ``eq_active`` at every
 episode start, so a stage can relax them): pelvis to saddle, hands to grips
@@ -143,6 +147,7 @@ class Bike(SMSTask):
             "hand_weld": True,  # hands welded to the grips (false: the hands hold the grips by contact)
             "foot_weld": True,  # feet welded to the pedals, as cleats (false: pedal contact)
             "random_phase": True,  # episodes start at a random crank angle (false: at top dead centre)
+            "static_activation": False,  # muscles start at the activation that holds the start pose at rest (else 0)
         }
 
     # ------------------------------------------------------------ attributes
@@ -405,6 +410,7 @@ class Bike(SMSTask):
         self._start_crank = float(random_state.uniform(0, 2 * math.pi)) if on_off["random_phase"] else 0.0
         self._t0 = float(physics.data.time)
         self._pose(physics, self._start_crank)
+        self.hold_start_pose(physics)
 
 
 def _set_weld_relpose(physics, weld) -> None:

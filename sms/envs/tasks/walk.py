@@ -86,7 +86,6 @@ class Walk(SMSTask):
             self._upright_bodies = [self._pelvis]
         self._t = 0.0
         self._stance = None  # the quiet standing pose as a still reference (after compiling)
-        self._static_cache: dict[bytes, np.ndarray] = {}  # start pose -> its static activations
         self._frame_memo = None  # (t, frame): the reference observable's next frame is after_step's frame
         self._views = None  # _Views of the physics in use (index arrays into its MjData)
         self.current_frame = self._reference.frame(0.0)
@@ -285,18 +284,6 @@ class Walk(SMSTask):
                          provenance={"kind": "quiet stance", "body": self._walker.body},
                          source=f"quiet stance of {self._walker.body}")
 
-    def static_activation(self, physics) -> np.ndarray:
-        """Each actuator's activation that holds the body's present pose at rest (static optimisation)."""
-        from sms.envs.body.statics import static_activations
-
-        key = np.round(np.asarray(physics.data.qpos), 9).tobytes()
-        act = self._static_cache.get(key)
-        if act is None:
-            act = static_activations(physics.model.ptr, physics.data.ptr).activation
-            if len(self._static_cache) < 64:  # the quiet stance is one pose; clip phases are not repeated
-                self._static_cache[key] = act
-        return act
-
     def set_reference_state(self, physics, t: float, velocities: bool = True, activation: bool = True) -> None:
         """Put the body in the reference state at reference time ``t`` (pose, and velocities scaled by playback).
 
@@ -318,11 +305,8 @@ class Walk(SMSTask):
             walker.set_velocity(physics, velocity=f.root_vel * speed, angular_velocity=f.root_angvel * speed)
         physics.data.act[:] = 0.0
         physics.forward()
-        if activation and self.switches.get("static_activation"):
-            from sms.envs.body.statics import set_activations
-
-            set_activations(physics.model.ptr, physics.data.ptr, self.static_activation(physics))
-            physics.forward()
+        if activation:
+            self.hold_start_pose(physics)
         self.current_frame = f
 
     def replay_to(self, physics, t: float) -> None:
