@@ -308,7 +308,7 @@ def test_static_activation_holds_the_seated_start_longer_than_no_activation(bike
     cadence = task.constraints["cadence"]
 
     def steps_up(static: bool) -> tuple[int, np.ndarray]:
-        task.apply_stage({}, {"cadence": 0.0}, {"static_activation": static})
+        task.apply_stage({}, {"cadence": 0.0}, {"static_activation": static, "postural_tone": False})
         ts, n = bike_env.reset(), 0
         act0 = physics.data.act.copy()
         while not ts.last() and n < 100:
@@ -320,7 +320,7 @@ def test_static_activation_holds_the_seated_start_longer_than_no_activation(bike
         held, act = steps_up(True)
         limp, zero = steps_up(False)
     finally:
-        task.apply_stage({}, {"cadence": cadence}, {"static_activation": True})
+        task.apply_stage({}, {"cadence": cadence}, {"static_activation": True, "postural_tone": True})
     assert np.all(zero == 0.0) and act.max() > 0.05
     # measured on myofullbody (seeds of three resets): 110-201 steps held against 21 limp
     assert held >= 3 * limp, (held, limp)

@@ -421,7 +421,8 @@ def test_quiet_stance_is_the_reference_and_the_start():
     env = _stage1()
     env.reset()
     task = env.task
-    assert task.switches == {"quiet_stance": True, "static_activation": True}  # stage 1 as configured
+    assert task.switches == {"quiet_stance": True, "static_activation": True,
+                             "postural_tone": True}  # stage 1 as configured
     stance, clip = task.reference, task.clip
     assert stance is not clip and stance.provenance["kind"] == "quiet stance"
     np.testing.assert_array_equal(stance.frame(0.0).keypoints, stance.frame(1.0).keypoints)  # one still pose
@@ -438,12 +439,12 @@ def test_quiet_stance_is_the_reference_and_the_start():
 
 
 def test_static_activation_holds_the_quiet_stance_longer_than_no_activation():
-    env = _stage1()
+    env = _stage1(postural_tone=False)
     env.reset()
     act0 = env.physics.data.act.copy()
     assert act0.max() > 0.05 and act0.max() <= 1.0 and act0.mean() < 0.5  # measured: mean 0.016, max 0.21
     held = _steps_up(env, lambda ph: ph.data.act.copy())  # keep exciting each muscle at its initial activation
-    zero_act = _stage1(static_activation=False)
+    zero_act = _stage1(static_activation=False, postural_tone=False)
     zero_act.reset()
     assert np.all(zero_act.physics.data.act == 0.0)
     limp = _steps_up(zero_act, lambda ph: np.zeros(ph.model.nu))
@@ -451,3 +452,21 @@ def test_static_activation_holds_the_quiet_stance_longer_than_no_activation():
     assert held >= 3 * limp, (held, limp)
     env.close()
     zero_act.close()
+
+
+def test_postural_tone_adds_the_static_activation_to_the_excitation():
+    env = _stage1()  # stage 1: static start and postural tone
+    env.reset()
+    task, physics = env.task, env.physics
+    tone = task.tone
+    np.testing.assert_allclose(tone, physics.data.act)  # the tone is the start's activation
+    env.step(np.full(physics.model.nu, 0.1))
+    np.testing.assert_allclose(physics.data.ctrl, np.clip(0.1 + tone, 0.0, 1.0))  # added, then clipped
+    toned = _steps_up(env, lambda ph: np.zeros(ph.model.nu))  # exciting nothing holds the stance
+    plain = _stage1(postural_tone=False)
+    plain.reset()
+    assert plain.task.tone is None
+    without = _steps_up(plain, lambda ph: np.zeros(ph.model.nu))
+    assert toned >= 3 * without, (toned, without)  # measured: 138 against 25 steps
+    env.close()
+    plain.close()

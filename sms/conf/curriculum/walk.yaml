@@ -9,8 +9,9 @@ stages:
     constraints: {playback: 0.0, init_phase_max: 0.05, keypoint_scale: 0.20, joint_scale: 0.6,
                   max_keypoint_error: 0.35, tolerance: 0.10, noncritical_range: 0.1}
     # the reference is the body's quiet standing pose, not a clip frame (a late double support, rear foot on
-    # its toes, which no activation holds still), and the muscles start at its static-optimisation activations
-    switches: {quiet_stance: true, static_activation: true}
+    # its toes, which no activation holds still); the muscles start at its static-optimisation activations
+    # and keep them as a postural tone under the policy's excitation (exciting nothing holds the stance)
+    switches: {quiet_stance: true, static_activation: true, postural_tone: true}
     refinement: {start: 0.0, max: 0.0}           # group actions only
     advance: {frames: 200000, metric: success, threshold: 0.8, window: 50}
   - name: walk_relaxed                           # the reference plays; tracking tolerances are loose

@@ -112,6 +112,8 @@ class SMSTask(composer.Task):
         self._bad_action = False
         self.fault_counts: collections.Counter[str] = collections.Counter()
         self._failed = False
+        #: the episode's postural tone (``postural_tone`` switch): excitation added to the policy's, or None
+        self.tone: np.ndarray | None = None
 
     # ----------------------------------------------------------------- stages
     def default_constraints(self) -> Mapping[str, float]:
@@ -155,13 +157,17 @@ class SMSTask(composer.Task):
         self.constraints.update({k: float(v) for k, v in constraints.items()})
         self.switches.update(switches)
 
-    def hold_start_pose(self, physics) -> np.ndarray | None:
-        """With the stage's ``static_activation`` switch on: set every muscle's activation to the one that
-        holds the body's present pose at rest (static optimisation, :mod:`sms.envs.body.statics`) and
-        return it; otherwise leave the activations alone and return None.  Tasks call it where an
-        episode's start pose is set.  Solutions are remembered per pose (a fixed start pose is solved once).
+    def start_activation(self, physics) -> np.ndarray | None:
+        """The muscle activations that hold the body's present pose at rest (static optimisation,
+        :mod:`sms.envs.body.statics`), put to use by the stage's switches: ``static_activation`` starts
+        every muscle at them (else at 0), ``postural_tone`` adds them to the policy's excitation at every
+        step of the episode (:attr:`tone`; a policy exciting nothing holds the pose).  Tasks call it where
+        an episode's start pose is set; it returns the activations, or None when neither switch is on.
+        Solutions are remembered per pose (a fixed start pose is solved once).
         """
-        if not self.switches.get("static_activation"):
+        static, tone = self.switches.get("static_activation"), self.switches.get("postural_tone")
+        self.tone = None
+        if not (static or tone):
             return None
         from sms.envs.body.statics import set_activations, static_activations
 
@@ -172,8 +178,11 @@ class SMSTask(composer.Task):
             act = static_activations(physics.model.ptr, physics.data.ptr).activation
             if len(cache) < 64:  # random start phases never repeat: keep the first few only
                 cache[key] = act
-        set_activations(physics.model.ptr, physics.data.ptr, act)
-        physics.forward()
+        if static:
+            set_activations(physics.model.ptr, physics.data.ptr, act)
+            physics.forward()
+        if tone:
+            self.tone = np.asarray(act, dtype=np.float64).copy()
         return act
 
     @staticmethod
@@ -219,15 +228,18 @@ class SMSTask(composer.Task):
         self.last_terms = dict.fromkeys(self.reward_terms, 0.0)
         self.last_inputs = self.zero_inputs()
         self._inputs_fresh = False
+        self.tone = None
 
     def before_step(self, physics, action, random_state):
         # Excitations are neural drive in [0, 1]: finite values outside are clipped (not a fault).  A NaN or
         # +/-inf is the fault "non_finite_action": it never reaches MuJoCo (NaN, -inf -> 0, +inf -> 1 for this
-        # last step) and the episode ends truncated with reward 0.
+        # last step) and the episode ends truncated with reward 0.  A postural tone adds to it, before the clip.
         action = np.asarray(action, dtype=np.float64)
         self._bad_action = not np.isfinite(action).all()
         if self._bad_action:
             action = np.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0)
+        if self.tone is not None:
+            action = action + self.tone
         physics.set_control(np.clip(action, 0.0, 1.0))
 
     def after_step(self, physics, random_state):

@@ -23,7 +23,8 @@ override the fit (``python -m sms.train +task=bike +task.options.crank_length=0.
 
 The ``static_activation`` switch starts every muscle at the activation that holds the start
 pose at rest with the stage's welds (static optimisation, :mod:`sms.envs.body.statics`)
-instead of 0.
+instead of 0; ``postural_tone`` adds that activation to the policy's excitation at every
+step of the episode.
 
 Three MuJoCo weld equalities hold the rider (``saddle_weld``, ``hand_weld``,
 ``foot_weld`` switches of the stage, true or false; switched through ``eq_active`` at every
@@ -148,6 +149,7 @@ class Bike(SMSTask):
             "foot_weld": True,  # feet welded to the pedals, as cleats (false: pedal contact)
             "random_phase": True,  # episodes start at a random crank angle (false: at top dead centre)
             "static_activation": False,  # muscles start at the activation that holds the start pose at rest (else 0)
+            "postural_tone": False,  # that activation is added to the policy's excitation all episode (else 0)
         }
 
     # ------------------------------------------------------------ attributes
@@ -410,7 +412,7 @@ class Bike(SMSTask):
         self._start_crank = float(random_state.uniform(0, 2 * math.pi)) if on_off["random_phase"] else 0.0
         self._t0 = float(physics.data.time)
         self._pose(physics, self._start_crank)
-        self.hold_start_pose(physics)
+        self.start_activation(physics)
 
 
 def _set_weld_relpose(physics, weld) -> None:

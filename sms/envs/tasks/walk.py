@@ -23,7 +23,9 @@ Switches (per stage): ``quiet_stance`` makes the reference, and so the start, th
 body's quiet standing pose (the neutral pose facing +x, feet flat on the floor; one
 still frame) instead of the clip; ``static_activation`` starts every muscle at the
 activation that holds the start pose at rest (static optimisation,
-:mod:`sms.envs.body.statics`) instead of 0.
+:mod:`sms.envs.body.statics`) instead of 0; ``postural_tone`` adds that activation to
+the policy's excitation at every step (a feedforward tone: exciting nothing holds the
+start pose, and the policy learns the corrections).
 """
 from __future__ import annotations
 
@@ -102,6 +104,7 @@ class Walk(SMSTask):
         return {
             "quiet_stance": False,  # the reference is the body's quiet standing pose (one still frame), not the clip
             "static_activation": False,  # muscles start at the activation that holds the start pose (else 0)
+            "postural_tone": False,  # that activation is added to the policy's excitation all episode (else 0)
         }
 
     def default_constraints(self):
@@ -288,7 +291,7 @@ class Walk(SMSTask):
         """Put the body in the reference state at reference time ``t`` (pose, and velocities scaled by playback).
 
         Activations are 0, or with the ``static_activation`` switch (and ``activation``) the ones that hold
-        the pose at rest.
+        the pose at rest; ``activation`` also sets the episode's ``postural_tone`` (:meth:`start_activation`).
         """
         f = self.reference.frame(t)
         walker = self._walker
@@ -306,7 +309,7 @@ class Walk(SMSTask):
         physics.data.act[:] = 0.0
         physics.forward()
         if activation:
-            self.hold_start_pose(physics)
+            self.start_activation(physics)
         self.current_frame = f
 
     def replay_to(self, physics, t: float) -> None:

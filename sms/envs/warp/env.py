@@ -89,6 +89,8 @@ class WarpEnv(EnvBase):
         self._make_specs()
         self._build_observers(cphysics)
         self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
+        # each world's postural tone (the task's ``postural_tone`` switch), added to the policy's excitation
+        self._tone = torch.zeros(n, self.n_units, dtype=torch.float64, device=self.device)
         self._time = self._batched.clock  # (the one float64 clock of every world: the task's measures read it)
         self._last: TensorDictBase | None = None
         self._fault_tally = torch.zeros(len(FAULTS), dtype=torch.int64, device=self.device)
@@ -208,6 +210,8 @@ class WarpEnv(EnvBase):
         rs.set_state(self._streams[i].get_state())
         self._cenv.reset()
         self._streams[i].set_state(rs.get_state())
+        tone = getattr(self._task, "tone", None)
+        self._tone[i] = 0.0 if tone is None else torch.as_tensor(tone, dtype=torch.float64, device=self.device)
         cdata = self._template.physics.data.ptr
         state = state_of(cdata)
         for field in STATE_FIELDS:
@@ -223,7 +227,7 @@ class WarpEnv(EnvBase):
         n = self.num_worlds
         action = tensordict.get(self._excitation_key).to(self.device, torch.float64).reshape(n, self.n_units)
         bad_action = ~torch.isfinite(action).all(-1)
-        ctrl = torch.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0).clamp(0.0, 1.0)
+        ctrl = (torch.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0) + self._tone).clamp(0.0, 1.0)
         ctrl_view = self._view("ctrl")
         ctrl_view[:] = ctrl.to(ctrl_view.dtype)
         self.physics.clear_overflow()
