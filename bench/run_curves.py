@@ -1,12 +1,15 @@
 """Learning curves of a run from its CSV logs: episode length and return, success, why episodes end, reward terms.
 
-    python -m bench.run_curves RUN_DIR [--out PNG] [--every N]
+    python -m bench.run_curves RUN_DIR [--out PNG]
+    python -m bench.run_curves RUN_DIR RUN_DIR ... --labels A,B,... [--out PNG]   (runs side by side)
 
 Reads ``RUN_DIR/logs/train/scalars/`` (TorchRL's CSV logger, ``logger=csv``: one ``step,value``
 file per scalar; ``episode_end/<reason>`` are the shares of the last 20 episodes that ended each
 way, ``reward_terms/<term>`` the per-step mean of each term in the last batch) and draws four
 panels against frames.  Prints one JSON line: the path of the figure and, for the last logged
 row, every episode metric and ending share.  Works on a run that is still going or was stopped.
+With several runs (a before and an after, say), one figure overlays their episode length, return,
+success and ``effort`` term, one line per run, and the JSON line has each run's last row.
 """
 from __future__ import annotations
 
@@ -59,21 +62,71 @@ def plot(scalars: dict, out: Path, title: str) -> Path:
     return out
 
 
+#: what the comparison figure overlays: (scalar, axis label)
+COMPARED = (("episode_length", "episode length (steps)"), ("episode_return", "episode return"),
+            ("episode_success", "success (last 20)"), ("reward_terms/effort", "effort term per step"))
+
+
+def plot_compare(runs: dict[str, dict], out: Path) -> Path:
+    """One panel per :data:`COMPARED` scalar, one line per run (``label -> scalars``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for a, (name, label) in zip(ax.ravel(), COMPARED):
+        for run, scalars in runs.items():
+            rows = scalars.get(name)
+            if rows:
+                a.plot([r[0] for r in rows], [r[1] for r in rows], label=run, lw=1)
+        a.set_ylabel(label)
+    ax[0, 0].legend(fontsize=7)
+    for a in ax[1]:
+        a.set_xlabel("frames")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _last(scalars: dict) -> dict:
+    return {k: rows[-1][1] for k, rows in scalars.items()
+            if rows and (k.startswith("episode_") or k in ("frames", "updates", "stage"))}
+
+
+def _frames(scalars: dict) -> float:
+    return max((rows[-1][0] for rows in scalars.values() if rows), default=0)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--out", type=Path, default=None, help="figure path (default: RUN_DIR/curves.png)")
+    p.add_argument("run_dir", type=Path, nargs="+")
+    p.add_argument("--out", type=Path, default=None,
+                   help="figure path (default: RUN_DIR/curves.png; with several runs, the first's compare.png)")
+    p.add_argument("--labels", default=None, help="comma-separated legend labels, one per run (default: run names)")
     args = p.parse_args(argv)
+    dirs = args.run_dir
+    labels = args.labels.split(",") if args.labels else [d.name for d in dirs]
+    if len(labels) != len(dirs) or len(set(labels)) != len(labels):
+        print(f"error: --labels needs {len(dirs)} distinct comma-separated labels, one per run, got {args.labels!r}",
+              file=sys.stderr)
+        return 2
     try:
-        scalars = read_scalars(args.run_dir)
+        runs = {label: read_scalars(d) for label, d in zip(labels, dirs)}
     except FileNotFoundError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = plot(scalars, args.out or args.run_dir / "curves.png", f"{args.run_dir.parent.name}/{args.run_dir.name}")
-    last = {k: rows[-1][1] for k, rows in scalars.items()
-            if rows and (k.startswith("episode_") or k in ("frames", "updates", "stage"))}
+    if len(dirs) == 1:
+        scalars = runs[labels[0]]
+        out = plot(scalars, args.out or dirs[0] / "curves.png", f"{dirs[0].parent.name}/{dirs[0].name}")
+        print(json.dumps({"figure": "run_curves", "path": str(out), "frames": _frames(scalars),
+                          "last": _last(scalars)}))
+        return 0
+    out = plot_compare(runs, args.out or dirs[0] / "compare.png")
     print(json.dumps({"figure": "run_curves", "path": str(out),
-                      "frames": max((rows[-1][0] for rows in scalars.values() if rows), default=0), "last": last}))
+                      "runs": {k: {"frames": _frames(v), "last": _last(v)} for k, v in runs.items()}}))
     return 0
 
 

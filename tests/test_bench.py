@@ -294,3 +294,20 @@ def test_run_curves_reads_a_runs_csv_scalars_and_refuses_a_directory_without_the
     assert line["frames"] == 2000 and line["last"] == {"episode_length": 55.5, "episode_end/fall": 0.25}
     assert (tmp_path / "c.png").stat().st_size > 0
     assert run_curves.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_run_curves_overlays_several_runs_with_their_labels(tmp_path, capsys):
+    from bench import run_curves
+
+    for name, length in (("before", 40.0), ("after", 90.0)):
+        root = tmp_path / name / "logs" / "train" / "scalars"
+        root.mkdir(parents=True)
+        (root / "episode_length.csv").write_text(f"1000,30.0\n2000,{length}\n")
+    argv = [str(tmp_path / "before"), str(tmp_path / "after"), "--out", str(tmp_path / "cmp.png")]
+    assert run_curves.main(argv + ["--labels", "clip start,quiet stance"]) == 0
+    line = json.loads(capsys.readouterr().out)
+    assert {k: v["last"]["episode_length"] for k, v in line["runs"].items()} == {"clip start": 40.0,
+                                                                               "quiet stance": 90.0}
+    assert (tmp_path / "cmp.png").stat().st_size > 0
+    assert run_curves.main(argv + ["--labels", "only-one"]) == 2  # one label per run
+    assert "needs 2 distinct" in capsys.readouterr().err
