@@ -86,7 +86,7 @@ class ActorConfig:
     target_entropy_group: Optional[float] = None  # None: -K (one nat per group action dimension)
     target_entropy_unit: Optional[float] = None  # None: -N
     refinement_max: float = 0.5  # largest refinement amplitude A a stage schedule may reach
-    init_excitation: Optional[float] = None  # median excitation of the untrained policy (None: about 0, rest)
+    init_excitation: Optional[float] = None  # median group action of the untrained policy, in (-1, 1): its clip to [0, 1] is the excitation, below 0 rest with a margin (None: about 0, rest)
     init_scale: Optional[float] = None  # pre-tanh std of the untrained policy's group actions (None: 1.0)
     group_activation: str = "clip"  # group action -> excitation level: clip (identity) or sigmoid (MyoSuite's)
 

@@ -444,7 +444,7 @@ def test_untrained_policy_rests_and_the_prior_sets_its_median_excitation():
     spec = Composite(observation=Composite(joint_pos=Unbounded(shape=(12,))))
     td = TensorDict({("observation", "joint_pos"): torch.randn(512, 12)}, batch_size=[512])
     medians = {}
-    for prior in (None, 0.2):
+    for prior in (None, 0.2, -0.3):
         torch.manual_seed(0)
         agent = make_agent(spec, 20, torch.arange(20) // 2, with_overrides(ModelConfig(), {"actor.init_excitation": prior, "actor.trunk_size": 32}))
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -454,6 +454,7 @@ def test_untrained_policy_rests_and_the_prior_sets_its_median_excitation():
             assert out["action", "group"].min() < 0  # group actions span [-1, 1]; the clip makes rest
     assert medians[None] < 0.05  # the centre of the action space is rest, not co-contraction
     assert 0.1 < medians[0.2] < 0.3
+    assert medians[-0.3] == 0.0  # below rest
     with pytest.raises(ValueError, match="init_excitation"):
         make_agent(spec, 20, torch.arange(20) // 2, with_overrides(ModelConfig(), {"actor.init_excitation": 1.5}))
 

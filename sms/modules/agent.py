@@ -137,14 +137,18 @@ def _adam(params, **kwargs) -> torch.optim.Optimizer:
 
 
 def set_initial_excitation(net: HierarchicalActorNet, n_groups: int, excitation: float) -> None:
-    """Bias the group head so that the initial policy's median excitation is ``excitation``.
+    """Bias the group head so that the initial policy's median group action is ``excitation``.
 
     The group action is ``tanh(u)`` in [-1, 1] with ``u ~ N(loc, scale)`` and the
     excitation its clip to [0, 1], so ``loc = atanh(e)``.  Without this the median
-    is already about 0 (rest); a small positive ``e`` gives a tonic drive.
+    is already about 0 (rest); a small positive ``e`` gives a tonic drive, and a
+    negative one rest with a margin: with ``init_scale`` s a group is excited with
+    probability ``Phi(atanh(e) / s)`` (e = -0.3, s = 0.1: 0.1 %), so the untrained
+    policy's episodes show what resting (or a task's postural tone alone) does.
     """
-    if not 0.0 <= excitation < 1.0:
-        raise ValueError(f"init_excitation must lie in [0, 1), got {excitation}")
+    if not -1.0 < excitation < 1.0:
+        raise ValueError(f"init_excitation must lie in (-1, 1) (the median group action; below 0: rest), "
+                         f"got {excitation}")
     last = [m for m in net.group_head.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.bias[:n_groups] = float(torch.atanh(torch.tensor(excitation)))
