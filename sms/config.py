@@ -66,6 +66,7 @@ class OptimConfig:
     target_update_polyak: float = 0.995  # soft target update: target = p*target + (1-p)*online
     weight_decay: float = 0.0  # Adam weight decay
     max_grad_norm: Optional[float] = None  # clip gradients to this norm (None: no clipping)
+    actor_delay_frames: int = 0  # frames of the experiment before the actor and temperatures are first updated (critics learn meanwhile)
 
 
 @dataclasses.dataclass
@@ -274,6 +275,7 @@ def validate(cfg: TrainConfig) -> None:
         ("optim.gamma", cfg.optim.gamma, 0 < cfg.optim.gamma <= 1, "in (0, 1]"),
         ("optim.target_update_polyak", cfg.optim.target_update_polyak, 0 <= cfg.optim.target_update_polyak < 1,
          "in [0, 1)"),
+        ("optim.actor_delay_frames", cfg.optim.actor_delay_frames, cfg.optim.actor_delay_frames >= 0, "0 or more"),
         ("optim.max_grad_norm", cfg.optim.max_grad_norm,
          cfg.optim.max_grad_norm is None or cfg.optim.max_grad_norm > 0, "positive or null"),
         ("replay_buffer.size", cfg.replay_buffer.size, cfg.replay_buffer.size >= 1, "at least 1"),

@@ -242,3 +242,18 @@ def test_evaluate_baselines_zero_and_random(tmp_path):
     res = subprocess.run([sys.executable, "-m", "sms.evaluate", "+task=reach", "policy=zero", f"run_dir={tmp_path}"],
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_actor_delay_frames_updates_only_the_critics_until_then(tmp_path):
+    """``optim.actor_delay_frames``: before that many frames, updates move the critics, not the actor or
+    the temperatures; after, all three (the first run's budget is 120 frames of stage 1)."""
+    for delay, actor_moves in ((1000, False), (60, True)):
+        tr = _trainer(tmp_path / f"run{delay}", stage=1, extra=[f"optim.actor_delay_frames={delay}"])
+        before = _params(tr.agent.loss)
+        tr.run_stage(1)
+        assert tr.updates > 0
+        after = _params(tr.agent.loss)
+        moved = {k for k in before if not torch.equal(before[k], after[k])}
+        assert any(k.startswith("qvalue_network_params") for k in moved)
+        assert any(k.startswith("actor_network_params") for k in moved) == actor_moves, delay
+        assert ("log_alpha" in " ".join(moved)) == actor_moves, delay

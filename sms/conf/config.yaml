@@ -39,6 +39,8 @@ optim:
   target_update_polyak: 0.995  # soft target update coefficient
   weight_decay: 0.0          # Adam weight decay
   max_grad_norm: null        # gradient clipping norm (null: none)
+  actor_delay_frames: 0      # frames of the experiment before the actor and temperatures are first updated; the critics
+                             # learn from the untrained policy's data meanwhile (an early critic's action gradient is noise)
 
 replay_buffer:
   size: 1000000              # capacity in transitions, shared by all stages

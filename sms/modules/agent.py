@@ -81,14 +81,19 @@ class Agent:
         return opts
 
     def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer],
-               max_grad_norm: float | None = None) -> TensorDictBase:
+               max_grad_norm: float | None = None, critic_only: bool = False) -> TensorDictBase:
         """One SAC update on a (relabelled) batch: losses, one backward, optimiser steps, target update.
 
         A single backward of the summed losses is exact: each loss moves only its own parameters.
-        ``max_grad_norm`` clips the gradient norm of each optimiser's parameters.
+        ``max_grad_norm`` clips the gradient norm of each optimiser's parameters.  ``critic_only``:
+        only the critics learn (actor and temperatures stay as they are; ``optim.actor_delay_frames``).
         """
         losses = self.loss(batch)
-        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        if critic_only:
+            total = losses["loss_qvalue"]
+            optimizers = {k: o for k, o in optimizers.items() if k == "critic"}
+        else:
+            total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
         total.backward()

@@ -259,7 +259,8 @@ class Trainer:
         batch = self.buffer.sample()  # relabelled on the CPU, where the buffer lives
         if batch.device != self.device:
             batch = batch.to(self.device, non_blocking=True)
-        losses = self.agent.update(batch, self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm)
+        losses = self.agent.update(batch, self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm,
+                                   critic_only=self.frames < self.cfg.optim.actor_delay_frames)
         self.updates += 1
         return {k: float(v.mean()) for k, v in losses.items() if v.numel() >= 1}
 
