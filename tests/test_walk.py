@@ -347,7 +347,7 @@ def test_evaluate_reference_task_options(tmp_path):
 
 TINY_WALK = [
     "+task=walk", "body=myolegs",
-    "collector.init_random_frames=40", "collector.frames_per_batch=20",
+    "collector.init_random_frames=40", "collector.frames_per_batch=20", "optim.actor_delay_frames=60",
     "optim.batch_size=16", "optim.utd_ratio=0.25", "replay_buffer.size=2000",
     "logger.log_interval=20", "logger.progress_bar=false", "checkpoint.interval=1000", "checkpoint.save_buffer=false",
     "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]", "model.encoder.hidden_sizes=[8]",

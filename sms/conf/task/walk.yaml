@@ -12,5 +12,18 @@ task:
 
 collector:
   total_frames: null         # cap on each stage: it ends at min(this, its advance.frames) (null: the curriculum's budgets)
-  init_random_frames: 2000   # random excitations before the policy acts
+  init_random_frames: 0      # no random excitations: the first data is the resting policy on stage 1's postural tone
   frames_per_batch: 50       # frames collected between rounds of updates
+
+# Start from rest and let the critics learn before the actor moves (issue 21, RESULTS.md "walk"): with the
+# default start (median group action 0, pre-tanh std 1, alpha 0.1, 2,000 random frames) the actor left its
+# initialisation within a few hundred updates of an untrained critic and co-contracted (effort 0.15-0.37,
+# episodes 50-75 steps after 33-55k frames); with these, 125-133 steps at 31-35k frames, effort 0.002-0.05
+# (the postural tone alone: 138).  Sizes of the networks are left to the run (CPU runs shrink them).
+optim:
+  actor_delay_frames: 10000  # the critics learn alone from the first 10,000 frames
+model:
+  actor:
+    init_excitation: -0.3    # the untrained policy rests (a group is excited 0.1 % of the time)...
+    init_scale: 0.1          # ...with little exploration
+    init_alpha: 0.01
