@@ -147,13 +147,17 @@ def test_paper_tasks_have_the_papers_proprioception(task, body):
 
 
 def test_episode_endings_name_the_failure_of_the_last_transition():
-    """Zero excitation: the body collapses, so walk stage 1 ends by ``fall``; a cap ends by ``time_limit``;
-    an episode whose stored inputs meet no failure reason but is terminated is a plain ``failure``."""
+    """Zero excitation without stage 1's start activation and postural tone: the body collapses, so the
+    episode ends by ``fall``; a cap ends by ``time_limit``; an episode whose stored inputs meet no failure
+    reason but is terminated is a plain ``failure``."""
+    import dataclasses
+
     from sms.curricula import EpisodeStats
 
-    env = make_env("walk", stage=1, body="myolegs", seed=0)
+    stage = load_curriculum("walk").stage(1)
+    stage = dataclasses.replace(stage, switches={**stage.switches, "static_activation": False, "postural_tone": False})
+    env = make_env("walk", stage=dataclasses.asdict(stage), body="myolegs", seed=0)
     try:
-        stage = load_curriculum("walk").stage(1)
         params = {**env.task.base_constraints, **stage.constraints}
         relabel = RewardRelabel(_weights(env, stage), kernel=env.task.kernel, params=params)
         stats = EpisodeStats(window=10, relabel=relabel)
