@@ -116,8 +116,8 @@ def build_env(body: str, senses_on: Sequence[str], seed: int = 0, task: str | No
     if task in ("reach", "walk"):
         factory = EnvFactory(task, body=body, seed=seed, overrides={"senses": switches, "time_limit": NO_TIME_LIMIT})
         env = factory()
-        if task == "walk":
-            env.task.apply_stage({}, WALK_NO_END)
+        if task == "walk":  # (no postural tone: the raw layer applies the excitation as it is)
+            env.task.apply_stage({}, WALK_NO_END, {"postural_tone": False})
     else:
         from dm_control import composer
 
