@@ -25,6 +25,8 @@ def test_the_quiet_stance_is_held_in_equilibrium_with_the_ground_carrying_the_we
     assert sol.root_residual < 0.02 * weight, (sol.root_residual, weight)  # the contacts carry the body
     assert np.abs(sol.residual[6:]).max() < 5.0  # N m on each joint
     assert np.all((sol.activation >= 0) & (sol.activation <= 1)) and sol.activation.max() > 0.05
+    # without the sink, the soles touching the floor at zero distance are no contacts yet
+    assert static_activations(m, d, sink=0.0).root_residual > 10 * sol.root_residual
     # without the floor (lifted 5 cm, no contact) nothing holds the body: the weight stays unbalanced
     d.qpos[2] += 0.05
     try:

@@ -40,7 +40,7 @@ class StaticSolution:
         return float(np.max(np.abs(self.residual[:6]))) if self.residual.size >= 6 else 0.0
 
 
-def _dense_rows(m, values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.ndarray:
+def _dense_rows(values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.ndarray:
     out = np.zeros((nrow, ncol))
     for i in range(nrow):
         s, k = int(rowadr[i]), int(rownnz[i])
@@ -49,19 +49,19 @@ def _dense_rows(m, values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.n
 
 
 def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float = 1.0,
-                       sink: float = CONTACT_SINK, free_root: bool = True) -> StaticSolution:
+                       sink: float = CONTACT_SINK) -> StaticSolution:
     """The activations that hold ``data``'s pose at rest (see the module docstring).
 
     ``weight`` (N per unit activation): the activation penalty against the force residual;
-    larger gives less activation and a larger residual.  ``sink``: the free root is lowered
-    that far while solving (contacts at zero distance become active); ``data`` is left as it
-    was, velocities and activations included.
+    larger gives less activation and a larger residual.  ``sink`` (m): a free root (the first
+    joint) is lowered that far while solving, so that contacts at zero distance are active
+    rows; ``data`` is left as it was, velocities and activations included.
     """
     if weight < 0 or not np.isfinite(weight):
         raise ValueError(f"weight must be a non-negative number, got {weight!r}")
     saved = {k: getattr(data, k).copy() for k in ("qpos", "qvel", "act")}
     try:
-        if free_root and model.njnt and model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE:
+        if model.njnt and model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE:
             data.qpos[model.jnt_qposadr[0] + 2] -= sink
         data.qvel[:] = 0.0
         data.act[:] = 0.0
@@ -75,10 +75,10 @@ def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float
         mujoco.mj_fwdActuation(model, data)
         gain = np.where(has_act, data.actuator_force - f0, 0.0)
         data.act[:] = 0.0
-        moment = _dense_rows(model, data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+        moment = _dense_rows(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
                              data.moment_colind, nu, nv)
         if mujoco.mj_isSparse(model):
-            jac = _dense_rows(model, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, nefc, nv)
+            jac = _dense_rows(data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, nefc, nv)
         else:
             jac = np.asarray(data.efc_J[:nefc * nv]).reshape(nefc, nv).copy()
         bilateral = np.asarray(data.efc_type[:nefc]) == mujoco.mjtConstraint.mjCNSTR_EQUALITY
@@ -87,7 +87,8 @@ def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float
         A = np.hstack([a_cols, jac.T])
         reg = np.hstack([weight * np.eye(nu), np.zeros((nu, nefc))])
         lo = np.concatenate([np.zeros(nu), np.where(bilateral, -np.inf, 0.0)])
-        hi = np.concatenate([np.where(has_act, 1.0, 0.0 + 1e-12), np.full(nefc, np.inf)])
+        # (an actuator without an activation state is pinned at 0: lsq_linear needs lo < hi)
+        hi = np.concatenate([np.where(has_act, 1.0, 1e-12), np.full(nefc, np.inf)])
         from scipy.optimize import lsq_linear
 
         sol = lsq_linear(np.vstack([A, reg]), np.concatenate([target, np.zeros(nu)]), bounds=(lo, hi),
