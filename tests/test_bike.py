@@ -481,6 +481,7 @@ def test_maximum_spatial_tracking_error_is_the_max_of_the_cycle_mean_deviation_c
 
 def test_train_runs_every_stage_to_the_update_step(tmp_path, run_notebook):
     tiny = ["+task=bike", "collector.init_random_frames=20", "collector.frames_per_batch=20", "optim.batch_size=8",
+            "optim.actor_delay_frames=40",
             "optim.utd_ratio=0.1", "replay_buffer.size=1000", "logger.log_interval=20",
             "logger.progress_bar=false", "checkpoint.interval=1000", "checkpoint.save_buffer=false",
             "model.actor.trunk_size=16", "model.critic.hidden_sizes=[16]", "model.encoder.hidden_sizes=[8]",
