@@ -428,9 +428,9 @@ def test_quiet_stance_is_the_reference_and_the_start():
     np.testing.assert_array_equal(stance.frame(0.0).keypoints, stance.frame(1.0).keypoints)  # one still pose
     assert np.abs(stance.frame(0.0).root_vel).max() == 0.0
     assert task.keypoint_error(env.physics) < 1e-6  # it starts in it
-    # the stance is not a clip frame: the clip's start is 0.1-0.3 m away from it on average
+    # the stance is not a clip frame: the clip's start is 0.196 m away from it on average (measured)
     kp = task.keypoint_positions(env.physics)
-    assert np.mean(np.linalg.norm(kp - clip.frame(0.0).keypoints[task.keypoint_reference_index], axis=1)) > 0.05
+    assert np.mean(np.linalg.norm(kp - clip.frame(0.0).keypoints[task.keypoint_reference_index], axis=1)) > 0.1
     env.close()
     env = _stage1(quiet_stance=False)
     env.reset()
