@@ -40,11 +40,15 @@ class StaticSolution:
         return float(np.max(np.abs(self.residual[:6]))) if self.residual.size >= 6 else 0.0
 
 
-def _dense_rows(values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.ndarray:
+def _dense(values, rownnz, rowadr, colind, nrow: int, ncol: int) -> np.ndarray:
+    """MuJoCo's compressed-row matrix as a dense ``(nrow, ncol)`` array (``mju_sparse2dense``, which
+    wants contiguous arrays, the row counts and addresses of ``nrow`` rows)."""
     out = np.zeros((nrow, ncol))
-    for i in range(nrow):
-        s, k = int(rowadr[i]), int(rownnz[i])
-        out[i, colind[s:s + k]] = values[s:s + k]
+    if nrow:
+        i32 = dict(dtype=np.int32)
+        mujoco.mju_sparse2dense(out, np.ascontiguousarray(values, dtype=np.float64),
+                                np.ascontiguousarray(rownnz[:nrow], **i32), np.ascontiguousarray(rowadr[:nrow], **i32),
+                                np.ascontiguousarray(colind, **i32))
     return out
 
 
@@ -75,10 +79,10 @@ def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float
         mujoco.mj_fwdActuation(model, data)
         gain = np.where(has_act, data.actuator_force - f0, 0.0)
         data.act[:] = 0.0
-        moment = _dense_rows(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
+        moment = _dense(data.actuator_moment, data.moment_rownnz, data.moment_rowadr,
                              data.moment_colind, nu, nv)
         if mujoco.mj_isSparse(model):
-            jac = _dense_rows(data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, nefc, nv)
+            jac = _dense(data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind, nefc, nv)
         else:
             jac = np.asarray(data.efc_J[:nefc * nv]).reshape(nefc, nv).copy()
         bilateral = np.asarray(data.efc_type[:nefc]) == mujoco.mjtConstraint.mjCNSTR_EQUALITY

@@ -114,6 +114,7 @@ class SMSTask(composer.Task):
         self._failed = False
         #: the episode's postural tone (``postural_tone`` switch): excitation added to the policy's, or None
         self.tone: np.ndarray | None = None
+        self._static_cache: dict[bytes, np.ndarray] = {}  # start pose (qpos) -> its static activations
 
     # ----------------------------------------------------------------- stages
     def default_constraints(self) -> Mapping[str, float]:
@@ -171,7 +172,7 @@ class SMSTask(composer.Task):
             return None
         from sms.envs.body.statics import set_activations, static_activations
 
-        cache = self.__dict__.setdefault("_static_cache", {})
+        cache = self._static_cache
         key = np.round(np.asarray(physics.data.qpos), 9).tobytes()
         act = cache.get(key)
         if act is None:

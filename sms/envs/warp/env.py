@@ -210,7 +210,7 @@ class WarpEnv(EnvBase):
         rs.set_state(self._streams[i].get_state())
         self._cenv.reset()
         self._streams[i].set_state(rs.get_state())
-        tone = getattr(self._task, "tone", None)
+        tone = self._task.tone
         self._tone[i] = 0.0 if tone is None else torch.as_tensor(tone, dtype=torch.float64, device=self.device)
         cdata = self._template.physics.data.ptr
         state = state_of(cdata)
