@@ -10,7 +10,9 @@ critics and temperatures, the soft target update) on a fixed replay batch, for
 * ``hier_a05``: the same agent at A = 0.5 (both heads sampled and entropy-regularised);
 * ``flat``: the same agent class with K = N (grouping ``none``), A = 0: flat SAC;
 * ``torchrl_sac``: TorchRL's own ``SACLoss`` on the networks of a flat agent
-  (:func:`sms.modules.reference.flat_sac_reference`), updated the same way.
+  (:func:`sms.modules.reference.flat_sac_reference`), updated the same way;
+* ``hier_a0_critic_only``: ``hier_a0``'s update in the critic-only phase (``optim.actor_delay_frames``:
+  ``Agent.update(critic_only=True)``, the critics' loss alone); ``critic_only_over_hier_a0`` is its ratio.
 
 Networks have the default :class:`sms.config.ModelConfig` sizes; the observations
 are laid out like ``reach`` (joint angles and velocities of ``--joints`` joints, the
@@ -92,8 +94,8 @@ def replay_batch(spec, n_units: int, n_groups: int, batch: int, seed: int = 0):
 class Learner:
     """One configuration: an :class:`~sms.modules.Agent` (or a stand-in around a ``SACLoss``) and its optimisers."""
 
-    def __init__(self, agent, batch, updates: int):
-        self.agent, self.batch, self.updates = agent, batch, updates
+    def __init__(self, agent, batch, updates: int, critic_only: bool = False):
+        self.agent, self.batch, self.updates, self.critic_only = agent, batch, updates, critic_only
         self.optimizers = agent.optimizers()
         self.n_params = sum(p.numel() for opt in self.optimizers.values()
                             for g in opt.param_groups for p in g["params"] if p.requires_grad)
@@ -102,14 +104,15 @@ class Learner:
 
     def phase_block(self) -> float:
         """``updates`` updates as :meth:`Agent.update` does them (no clipping), timing each phase."""
-        loss, optimizers, updater = self.agent.loss, self.optimizers.values(), self.agent.target_updater
+        loss, updater = self.agent.loss, self.agent.target_updater
+        optimizers = [o for k, o in self.optimizers.items() if k == "critic" or not self.critic_only]
         acc = dict.fromkeys(PHASES, 0.0)
         for _ in range(self.updates):
             batch = self.batch.clone()
             t0 = clock()
-            losses = loss(batch)
+            losses = loss.critic_loss(batch) if self.critic_only else loss(batch)
             t1 = clock()
-            total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+            total = sum(losses[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha") if k in losses.keys())
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
             total.backward()
@@ -130,7 +133,7 @@ class Learner:
         for _ in range(self.updates):
             batch = self.batch.clone()
             t0 = clock()
-            self.agent.update(batch, self.optimizers)
+            self.agent.update(batch, self.optimizers, critic_only=self.critic_only)
             total += clock() - t0
         return total
 
@@ -162,7 +165,10 @@ def build_learners(n_units: int, n_groups: int, n_joints: int, batch: int, updat
         "flat": (agent(n_units, 0.0), n_units),
         "torchrl_sac": (torchrl_sac, n_units),
     }
-    return {name: Learner(a, replay_batch(spec, n_units, k, batch, seed), updates) for name, (a, k) in agents.items()}
+    out = {name: Learner(a, replay_batch(spec, n_units, k, batch, seed), updates) for name, (a, k) in agents.items()}
+    out["hier_a0_critic_only"] = Learner(agent(n_groups, 0.0), replay_batch(spec, n_units, n_groups, batch, seed),
+                                         updates, critic_only=True)
+    return out
 
 
 def update_figure(learners: dict, args) -> dict:
@@ -191,6 +197,7 @@ def update_figure(learners: dict, args) -> dict:
         "hier_a05_over_torchrl_sac": round(paired_ratio(t["hier_a05"], t["torchrl_sac"]), 3),
         "hier_a0_over_flat_min": round(min(t["hier_a0"]) / min(t["flat"]), 3),
         "hier_a05_over_flat_min": round(min(t["hier_a05"]) / min(t["flat"]), 3),
+        "critic_only_over_hier_a0": round(paired_ratio(t["hier_a0_critic_only"], t["hier_a0"]), 3),
         "target_hier_over_flat": 1.05,
     }
 

@@ -92,8 +92,9 @@ def test_learner_prints_its_figure_and_every_config_updates(capsys):
         assert {layout, layout + "_floor", layout + "_floor_loop"} <= set(floor["ms"])
         assert floor["sms_over_floor"][layout] > 0 and floor["params"][layout] > 0
     u = figs["learner_update"]
-    assert set(u["ms"]) == {"hier_a0", "hier_a05", "flat", "torchrl_sac"}
-    for key in ("hier_a0_over_flat", "hier_a05_over_flat", "flat_over_torchrl_sac", "hier_a0_over_flat_min"):
+    assert set(u["ms"]) == {"hier_a0", "hier_a05", "flat", "torchrl_sac", "hier_a0_critic_only"}
+    for key in ("hier_a0_over_flat", "hier_a05_over_flat", "flat_over_torchrl_sac", "hier_a0_over_flat_min",
+                "critic_only_over_hier_a0"):
         assert u[key] > 0, key
     phases = figs["learner_phases"]
     assert set(phases["ms"]) == set(u["ms"])
@@ -107,7 +108,9 @@ def test_learner_prints_its_figure_and_every_config_updates(capsys):
         before = {k: [p.detach().clone() for p in ps] for k, ps in params.items()}
         lrn.block()
         for k, ps in params.items():  # (the unit head stays put while A = 0: check each set as a whole)
-            assert any(not torch.equal(a, p) for a, p in zip(before[k], ps)), f"{name}: {k} did not move"
+            moved = any(not torch.equal(a, p) for a, p in zip(before[k], ps))
+            # the critic-only phase moves the critics alone
+            assert moved == (k == "critic" or not lrn.critic_only), f"{name}: {k} moved {moved}"
 
 
 @pytest.mark.parametrize("amplitude", [0.0, 0.3])

@@ -306,6 +306,30 @@ def test_each_loss_moves_only_its_parameters(amplitude):
             assert grad[0] != 0 and ((grad[1] != 0) == (amplitude > 0))
 
 
+@pytest.mark.parametrize("amplitude", [0.0, 0.5])
+def test_critic_loss_alone_is_forwards_critic_loss_and_moves_only_the_critics(amplitude):
+    """``critic_loss`` (the critic-only phase, ``optim.actor_delay_frames``) gives the same TD loss as
+    ``forward`` from the same random stream (the target's draw comes first in both), the same priorities,
+    and builds no actor or temperature loss: its backward reaches the critics only."""
+    agent = agent_for(amplitude=amplitude)
+    sets = _param_sets(agent)
+    batch = batch_for(obs_spec())
+    torch.manual_seed(3)
+    full = agent.loss(batch.clone())
+    torch.manual_seed(3)
+    alone_batch = batch.clone()
+    alone = agent.loss.critic_loss(alone_batch)
+    torch.testing.assert_close(alone["loss_qvalue"], full["loss_qvalue"])
+    assert "loss_actor" not in alone.keys() and "loss_alpha" not in alone.keys()
+    torch.testing.assert_close(alone["alpha_group"], full["alpha_group"])
+    assert alone_batch.get(agent.loss.tensor_keys.priority).shape == batch.batch_size
+    _zero([p for ps in sets.values() for p in ps])
+    alone["loss_qvalue"].backward()
+    assert _moved(sets["critic"])
+    for name in ("actor", "unit_head", "alpha"):
+        assert not _moved(sets[name]), name
+
+
 def test_shared_trunk_moves_under_the_actor_loss_only():
     agent = agent_for(amplitude=0.5)
     trunk = list(agent.probabilistic_actor.module[0].module.trunk.parameters())

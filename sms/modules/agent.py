@@ -86,13 +86,15 @@ class Agent:
 
         A single backward of the summed losses is exact: each loss moves only its own parameters.
         ``max_grad_norm`` clips the gradient norm of each optimiser's parameters.  ``critic_only``:
-        only the critics learn (actor and temperatures stay as they are; ``optim.actor_delay_frames``).
+        only the critics learn (actor and temperatures stay as they are; ``optim.actor_delay_frames``), and
+        only their loss is computed (:meth:`HierarchicalSACLoss.critic_loss`).
         """
-        losses = self.loss(batch)
         if critic_only:
+            losses = self.loss.critic_loss(batch)
             total = losses["loss_qvalue"]
             optimizers = {k: o for k, o in optimizers.items() if k == "critic"}
         else:
+            losses = self.loss(batch)
             total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)

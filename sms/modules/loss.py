@@ -457,6 +457,20 @@ class HierarchicalSACLoss(SACLoss):
             loss = loss - self.log_alpha[1] * (log_prob_unit + self.target_entropy[1])
         return loss
 
+    def critic_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """:meth:`forward`'s critic half alone (``optim.actor_delay_frames``: the critics learn, the actor and
+        temperatures wait): the TD loss, the priorities and the temperatures, without drawing actions at the
+        batch's states or evaluating the critics on them, so no actor or temperature loss is built."""
+        ctx = self._context(tensordict)
+        loss_qvalue, value_metadata = self.qvalue_v2_loss(tensordict, ctx=ctx)
+        tensordict.set(self.tensor_keys.priority, value_metadata["td_error"])
+        out = {"loss_qvalue": loss_qvalue}
+        if self.reduction == "none":
+            return TensorDict(out, batch_size=tensordict.batch_size)
+        alpha = ctx.alpha
+        out.update(alpha_group=alpha[0], alpha_unit=alpha[1], unit_weight=torch.full_like(loss_qvalue, ctx.unit_weight))
+        return TensorDict(out, batch_size=[])
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         ctx = self._context(tensordict)
