@@ -57,10 +57,17 @@ def test_known_offsets_lower_tracking_terms_by_the_expected_amount(legs):
     base = _terms(task, physics)
     assert base["keypoints"] > 0.999 and base["joint_pose"] == 1.0
     q0 = physics.data.qpos.copy()
-    # the whole body moved 5 cm forward: every keypoint is 5 cm off
+    # the whole body moved 5 cm forward: every keypoint is 5 cm off in the world (keypoint_frame 0), and
+    # on the pose relative to the pelvis (stage 2's keypoint_frame 1)
     d = 0.05
     physics.data.qpos[0] += d
-    t = _terms(task, physics)
+    assert c["keypoint_frame"] == 1
+    assert _terms(task, physics)["keypoints"] == pytest.approx(base["keypoints"], abs=1e-9)
+    c["keypoint_frame"] = 0.0
+    try:
+        t = _terms(task, physics)
+    finally:
+        c["keypoint_frame"] = 1.0
     assert t["keypoints"] == pytest.approx(np.exp(-d**2 / c["keypoint_scale"] ** 2), abs=2e-3)
     assert t["joint_pose"] == 1.0
     physics.data.qpos[:] = q0
@@ -86,9 +93,14 @@ def test_falls_and_tracking_beyond_tolerance_terminate(legs):
     task.replay_to(physics, 0.2)
     assert not task.is_failure(physics)
     q0 = physics.data.qpos.copy()
-    physics.data.qpos[0] += task.constraints["max_keypoint_error"] + 0.05  # every keypoint beyond the tolerance
+    over = task.constraints["max_keypoint_error"] + 0.05
+    physics.data.qpos[2] += over  # every keypoint beyond the tolerance, above the reference's
     physics.forward()
     assert task.is_failure(physics) and task.success(physics) == 0.0
+    physics.data.qpos[:] = q0
+    physics.data.qpos[0] += over  # as far behind: stage 2 compares keypoints relative to the pelvis
+    physics.forward()
+    assert task.constraints["keypoint_frame"] == 1 and not task.is_failure(physics)
     physics.data.qpos[:] = q0
     physics.data.qpos[2] -= 0.5  # pelvis near the floor
     physics.forward()
@@ -470,3 +482,36 @@ def test_postural_tone_adds_the_static_activation_to_the_excitation():
     assert toned >= 3 * without, (toned, without)  # measured: 138 against 25 steps
     env.close()
     plain.close()
+
+
+def test_keypoint_frame_pelvis_judges_the_pose_not_the_lag():
+    """Stage 2 (``keypoint_frame`` 1): a body on the reference's pose but 0.4 m behind it is 0.4 m off in the
+    world and on the pose relative to its pelvis: the keypoint term, the tracking failure, success and the
+    reference observation read the pelvis-relative errors; ``keypoint_frame`` 0 (stage 3) the world's."""
+    from sms.envs.tasks import build_composer_env, resolve_stage
+
+    st = resolve_stage("walk", 2)
+    assert st.constraints["keypoint_frame"] == 1
+    env = build_composer_env("walk", stage=st, body="myolegs", seed=0)
+    env.reset()
+    task, physics = env.task, env.physics
+    task.replay_to(physics, task.reference_time)
+    on = task.reward_inputs(physics)
+    obs_on = task._reference_obs(physics)
+    assert on["keypoint_mean"] < 0.01 and on["keypoint_mean_local"] < 0.01  # (the replay's IK residual)
+    physics.data.qpos[0] -= 0.4  # the same pose, 0.4 m behind (the body faces +x)
+    physics.forward()
+    lag = task.reward_inputs(physics)
+    np.testing.assert_allclose(lag["keypoint_mean"], 0.4, atol=0.01)
+    np.testing.assert_allclose(lag["keypoint_mean_local"], on["keypoint_mean_local"], atol=1e-9)
+    np.testing.assert_allclose(task._reference_obs(physics), obs_on, atol=1e-9)  # the observation ignores the lag
+    x = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in lag.items()}
+    kernel, p = task.kernel, dict(task.constraints)
+    assert kernel.failure_reasons(x, p)["tracking"] == np.array([False])
+    assert float(kernel.success(x, p)) == 1.0 and float(kernel.reward_terms(x, p)["keypoints"]) > 0.99
+    world = {**p, "keypoint_frame": 0.0}
+    assert kernel.failure_reasons(x, world)["tracking"] == np.array([True])  # 0.4 > max_keypoint_error 0.30
+    assert float(kernel.success(x, world)) == 0.0 and float(kernel.reward_terms(x, world)["keypoints"]) < 0.01
+    with pytest.raises(ValueError, match="keypoint_frame of task walk must be 0 \\(world\\) or 1"):
+        task.apply_stage({}, {"keypoint_frame": 0.5})
+    env.close()

@@ -44,6 +44,7 @@ def _stage(task, **constraints):
 SCENES = {
     "reach": ("reach", None, 1, {}),
     "walk": ("walk", "myolegs", 1, {}),
+    "walk_relaxed": ("walk", "myolegs", 2, {}),  # the clip plays; keypoints relative to the pelvis
     "manip": ("manip", None, 1, {"senses": NO_VISION}),
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
@@ -63,6 +64,7 @@ TOLERANCE = {
     # (stage 1 stands on flat feet: how the weight spreads over a foot's redundant contacts is not unique,
     # so each touch sensor's share differs between the solvers while the other keys agree to 1e-4)
     "walk": {"default": 0.02, ("observation", "touch"): 0.07},
+    "walk_relaxed": {"default": 0.02, ("observation", "touch"): 0.07},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
     "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),
               ("reward_terms", "orientation"): ("abs", 2e-4)},

@@ -16,8 +16,10 @@ stages:
     advance: {frames: 200000, metric: success, threshold: 0.8, window: 50}
   - name: walk_relaxed                           # the reference plays; tracking tolerances are loose
     reward_weights: {keypoints: 1.0, joint_pose: 0.5, root_velocity: 0.5, upright: 0.3, effort: 0.3, alive: 0.3}
+    # keypoints relative to the pelvis (the body's, the reference's): a body that lags the walking reference is
+    # judged on its pose, root_velocity rewards its progress (in the world frame it is 0.30 m behind in 0.3-0.5 s)
     constraints: {playback: 1.0, init_phase_max: 1.0, keypoint_scale: 0.15, joint_scale: 0.5,
-                  max_keypoint_error: 0.30, tolerance: 0.10, noncritical_range: 0.1}
+                  max_keypoint_error: 0.30, tolerance: 0.10, noncritical_range: 0.1, keypoint_frame: 1}
     refinement: {start: 0.0, max: 0.25, ramp_start: 0, ramp_frames: 100000}
     advance: {frames: 1000000, metric: success, threshold: 0.8, window: 50}
   - name: walk_strict                            # strict keypoint and joint tracking: multi-joint coordination

@@ -5,6 +5,9 @@ so relabelling never re-plays the reference clock):
 
 * ``keypoint_msd``: mean over keypoints of the squared distance to the reference (m^2);
 * ``keypoint_mean``: mean keypoint distance (m; termination and success);
+* ``keypoint_msd_local`` / ``keypoint_mean_local``: the same with every keypoint relative to its own
+  pelvis' horizontal position (the body's, the reference's); the stage's ``keypoint_frame`` (0 world,
+  1 pelvis) picks which pair the keypoint term, the tracking failure and success read;
 * ``joint_mse``: mean squared error of the tracked joint angles (rad^2);
 * ``root_velocity``: the pelvis' horizontal velocity (2, m/s) and ``reference_velocity``
   the reference's root velocity at real-time playback (2, m/s; the stage's ``playback`` scales it);
@@ -23,11 +26,17 @@ class WalkKernel(RewardKernel):
         self.has_joints = bool(has_joints)
 
     def inputs(self) -> dict[str, int]:
-        return {"keypoint_msd": 1, "keypoint_mean": 1, "joint_mse": 1, "root_velocity": 2,
+        return {"keypoint_msd": 1, "keypoint_mean": 1, "keypoint_msd_local": 1, "keypoint_mean_local": 1,
+                "joint_mse": 1, "root_velocity": 2,
                 "reference_velocity": 2, "upright": 1, "effort": 1, "pelvis_height": 1}
 
+    @staticmethod
+    def _keypoints(x, p, which: str):
+        """``x[which]`` or, in a stage with ``keypoint_frame`` 1, its pelvis-relative twin, ``(...)``."""
+        return x[which + "_local" if p["keypoint_frame"] else which][..., 0]
+
     def reward_terms(self, x, p):
-        msd = x["keypoint_msd"][..., 0]
+        msd = self._keypoints(x, p, "keypoint_msd")
         xp = namespace(msd)
         joint = xp.exp(-x["joint_mse"][..., 0] / p["joint_scale"] ** 2)
         dv = x["root_velocity"] - x["reference_velocity"] * p["playback"]
@@ -42,8 +51,8 @@ class WalkKernel(RewardKernel):
 
     def failure_reasons(self, x, p):
         return {"fall": x["pelvis_height"][..., 0] < p["fall_height"],
-                "tracking": x["keypoint_mean"][..., 0] > p["max_keypoint_error"]}
+                "tracking": self._keypoints(x, p, "keypoint_mean") > p["max_keypoint_error"]}
 
     def success(self, x, p):
-        e = x["keypoint_mean"][..., 0]
+        e = self._keypoints(x, p, "keypoint_mean")
         return indicator(e < p["tolerance"], e)

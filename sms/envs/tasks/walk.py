@@ -100,6 +100,12 @@ class Walk(SMSTask):
             obs.enabled = True
 
     # ------------------------------------------------------------- config
+    def apply_stage(self, reward_weights, constraints, switches=None) -> None:
+        super().apply_stage(reward_weights, constraints, switches)
+        frame = self.constraints["keypoint_frame"]
+        if frame not in (0.0, 1.0):
+            raise ValueError(f"constraint keypoint_frame of task walk must be 0 (world) or 1 (pelvis), got {frame:g}")
+
     def default_switches(self):
         return {
             "quiet_stance": False,  # the reference is the body's quiet standing pose (one still frame), not the clip
@@ -118,6 +124,10 @@ class Walk(SMSTask):
             "playback": 1.0,  # reference time per real time (0: hold the initial pose)
             "init_phase_max": 1.0,  # initial phase drawn uniformly in [0, init_phase_max)
             "noncritical_range": 0.1,  # rad: range of fingers, wrists, forearm rotation, eyes, jaw around neutral
+            # 0: keypoints are compared in the world; 1: each relative to its own pelvis' horizontal position (the
+            # body's, the reference's), so a body that falls behind a walking reference is judged on its pose and
+            # the root_velocity term on its progress (keypoints, success, the tracking failure, the observation)
+            "keypoint_frame": 0.0,
         }
 
     @property
@@ -182,7 +192,10 @@ class Walk(SMSTask):
     def _reference_obs(self, physics):
         nxt = self._frame(self._t + self.control_timestep * self.constraints["playback"])
         kp = self.keypoint_positions(physics)
-        return (nxt.keypoints[self._kp_index] - kp).reshape(-1)
+        d = nxt.keypoints[self._kp_index] - kp
+        if self.constraints["keypoint_frame"]:  # each relative to its pelvis' horizontal position
+            d[:, :2] -= nxt.root_pos[:2] - self.views(physics).pelvis_xy()
+        return d.reshape(-1)
 
     # ----------------------------------------------------------- geometry
     def _frame(self, t: float):
@@ -208,8 +221,13 @@ class Walk(SMSTask):
     def reference_keypoints(self) -> np.ndarray:
         return self.current_frame.keypoints[self._kp_index]
 
-    def keypoint_sq_errors(self, physics) -> np.ndarray:
-        return np.sum((self.keypoint_positions(physics) - self.reference_keypoints()) ** 2, axis=1)
+    def keypoint_sq_errors(self, physics, local: bool = False) -> np.ndarray:
+        """Squared distance of each keypoint to the reference's; ``local``: each relative to its own pelvis'
+        horizontal position (the ``keypoint_frame`` 1 comparison)."""
+        d = self.keypoint_positions(physics) - self.reference_keypoints()
+        if local:
+            d[:, :2] -= self.views(physics).pelvis_xy() - self.current_frame.root_pos[:2]
+        return np.sum(d**2, axis=1)
 
     def keypoint_error(self, physics) -> float:
         """Mean keypoint distance to the reference (m)."""
@@ -333,11 +351,14 @@ class Walk(SMSTask):
         """The raw errors the kernel's terms, failure and success are made of (:mod:`sms.envs.rewards.walk`)."""
         views = self.views(physics)
         d2 = self.keypoint_sq_errors(physics)
+        d2_local = self.keypoint_sq_errors(physics, local=True)
         e = self.joint_errors(physics)
         act = views.activations()
         return {
             "keypoint_msd": float(np.mean(d2)),
             "keypoint_mean": float(np.mean(np.sqrt(d2))),
+            "keypoint_msd_local": float(np.mean(d2_local)),
+            "keypoint_mean_local": float(np.mean(np.sqrt(d2_local))),
             "joint_mse": float(np.mean(e**2)) if e.size else 0.0,
             "root_velocity": self.pelvis_velocity(physics)[:2],
             "reference_velocity": self.current_frame.root_vel[:2],
@@ -437,6 +458,10 @@ class _Views:
     def upright_xmat(self) -> np.ndarray:
         self._fresh()
         return self._xmat[self._upright_ids]
+
+    def pelvis_xy(self) -> np.ndarray:
+        """The pelvis' horizontal position (m), a copy."""
+        return np.array(self._xpos[self.pelvis_id, :2], dtype=float)
 
     def pelvis_height(self) -> float:
         self._fresh()

@@ -144,6 +144,11 @@ class BatchedReference:
         i, j, a, _ = self.locate(t)
         return (1 - a[:, None]) * self.qpos[i][:, cols] + a[:, None] * self.qpos[j][:, cols]
 
+    def root_position_at(self, t: torch.Tensor) -> torch.Tensor:
+        """The pelvis position (``Reference.frame(t).root_pos``: interpolated, shifted by completed cycles)."""
+        i, j, a, k = self.locate(t)
+        return (1 - a[:, None]) * self.root_pos[i] + a[:, None] * self.root_pos[j] + k[:, None] * self.offset
+
     def root_velocity_at(self, t: torch.Tensor) -> torch.Tensor:
         i, j, _, _ = self.locate(t)
         return (self.root_pos[j] - self.root_pos[i]) / self.dt
@@ -173,6 +178,7 @@ class WalkBatch(BatchedTask):
         self.pelvis = int(cphysics.bind(task.pelvis_body).element_id)
         self._root_of_pelvis = int(cphysics.model.body_rootid[self.pelvis])
         self.playback = float(self.constraints["playback"])
+        self.local = bool(self.constraints["keypoint_frame"])
 
     def capture(self, world, task, cphysics):
         self.t[world] = float(task.reference_time)
@@ -185,13 +191,24 @@ class WalkBatch(BatchedTask):
 
     def observables(self, view):
         ph = 2 * np.pi * self.reference.phase(self.t)
-        nxt = self.reference.keypoints_at(self.t + self.dt * self.playback, self._kp_rows)
+        t_next = self.t + self.dt * self.playback
+        d = self.reference.keypoints_at(t_next, self._kp_rows) - self._keypoints(view)
+        if self.local:  # :meth:`Walk._reference_obs`: each relative to its pelvis' horizontal position
+            shift = self.reference.root_position_at(t_next)[:, :2] - self._pelvis_xy(view)
+            d = torch.cat([d[..., :2] - shift[:, None, :], d[..., 2:]], dim=-1)
         return {"phase": torch.stack([torch.sin(ph), torch.cos(ph)], dim=-1),
-                "reference": (nxt - self._keypoints(view)).reshape(self.num_worlds, -1)}
+                "reference": d.reshape(self.num_worlds, -1)}
 
-    def _sq_errors(self, view):
-        ref = self.reference.keypoints_at(self.t, self._kp_rows)
-        return ((self._keypoints(view) - ref) ** 2).sum(-1)
+    def _pelvis_xy(self, view):
+        return view("xpos")[:, self.pelvis, :2].to(torch.float64)
+
+    def _sq_errors(self, view, local: bool = False):
+        """:meth:`Walk.keypoint_sq_errors` of every world."""
+        d = self._keypoints(view) - self.reference.keypoints_at(self.t, self._kp_rows)
+        if local:
+            shift = self._pelvis_xy(view) - self.reference.root_position_at(self.t)[:, :2]
+            d = torch.cat([d[..., :2] - shift[:, None, :], d[..., 2:]], dim=-1)
+        return (d * d).sum(-1)
 
     def pelvis_velocity(self, view) -> torch.Tensor:
         """World linear velocity of the pelvis' centre of mass (``mj_objectVelocity`` of the body, world frame)."""
@@ -201,7 +218,7 @@ class WalkBatch(BatchedTask):
         return cvel[:, 3:] - _cross(pos - com, cvel[:, :3])
 
     def reward_inputs(self, view):
-        d2 = self._sq_errors(view)
+        d2, d2_local = self._sq_errors(view), self._sq_errors(view, local=True)
         ones = (self.num_worlds, 1)
         if self._joints is not None:
             e = self._read(view, self._joints).to(torch.float64) - self.reference.qpos_at(self.t, self._joint_cols)
@@ -213,6 +230,8 @@ class WalkBatch(BatchedTask):
         return {
             "keypoint_msd": d2.mean(-1, keepdim=True),
             "keypoint_mean": torch.sqrt(d2).mean(-1, keepdim=True),
+            "keypoint_msd_local": d2_local.mean(-1, keepdim=True),
+            "keypoint_mean_local": torch.sqrt(d2_local).mean(-1, keepdim=True),
             "joint_mse": joint_mse,
             "root_velocity": self.pelvis_velocity(view)[:, :2],
             "reference_velocity": self.reference.root_velocity_at(self.t)[:, :2],
