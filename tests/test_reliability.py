@@ -445,6 +445,28 @@ def test_buffer_round_trip_restores_the_writer_of_a_wrapped_buffer_and_reads_old
         assert float(back.storage.get(3)["x"]) == -1.0 and float(back.storage.get(2)["x"]) == 10.0
 
 
+def test_a_buffer_without_the_kernels_reward_inputs_is_named_before_loading(tmp_path):
+    """A replay buffer saved by an sms whose task measured fewer reward inputs (walk before ``keypoint_frame``)
+    cannot be relabelled: ``missing_reward_inputs`` names what it lacks, and continuing such a run is one
+    ValueError naming them, not a failure deep in the first relabelled batch."""
+    from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+    from sms.envs.rewards.walk import WalkKernel
+    from sms.training import save_buffer
+    from sms.training.checkpoint import missing_reward_inputs
+
+    kernel = WalkKernel()
+    old = [k for k in kernel.inputs() if not k.endswith("_local")]
+    for name, keys in (("full", list(kernel.inputs())), ("old", old)):
+        rb = TensorDictReplayBuffer(storage=LazyMemmapStorage(4, scratch_dir=str(tmp_path / f"s{name}")))
+        inputs = {k: torch.zeros(3, n) for k, n in kernel.inputs().items() if k in keys}
+        rb.extend(TensorDict({"next": {"reward_inputs": inputs}}, batch_size=[3]))
+        save_buffer(rb, tmp_path / name)
+    assert missing_reward_inputs(tmp_path / "full", kernel) == []
+    assert missing_reward_inputs(tmp_path / "old", kernel) == ["keypoint_msd_local", "keypoint_mean_local"]
+    assert missing_reward_inputs(tmp_path / "old", None) == []
+
+
 def test_sigkill_mid_run_then_the_same_command_continues_exactly(tmp_path):
     """SIGKILL after a checkpoint; the same command resumes from it (frames, stage, exactly its transitions)
     and from there on matches an uninterrupted run bit for bit: the next sampled batch, every update

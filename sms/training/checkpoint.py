@@ -68,6 +68,17 @@ def save_buffer(buffer, path: Path) -> None:
     (path / "meta.json").write_text(json.dumps({"len": n}))
 
 
+def missing_reward_inputs(path: Path, kernel) -> list[str]:
+    """The reward inputs of ``kernel`` that the rows saved at ``path`` (:func:`save_buffer`) lack: a buffer
+    written by an sms whose task measured fewer (walk before ``keypoint_frame``) cannot be relabelled."""
+    if kernel is None or not (path / "rows").is_dir():
+        return []
+    from tensordict import TensorDict
+
+    keys = set(TensorDict.load_memmap(path / "rows").keys(True, True))
+    return [k for k in kernel.inputs() if ("next", "reward_inputs", k) not in keys]
+
+
 def load_buffer(buffer, path: Path) -> None:
     """Refill ``buffer`` from :func:`save_buffer`'s output: the rows in place, the writer's state restored."""
     from tensordict import TensorDict

@@ -56,8 +56,8 @@ from sms.envs.torchrl import FAULTS
 from sms.training.backends import COLLECTORS, make_logger
 from sms.training.build import (_uses_standardize, calibration_samples, make_agent, make_environment, make_grouping,
                                 make_replay_buffer, make_visual_encoder, set_threads)
-from sms.training.checkpoint import (checkpoint_dirs, latest_checkpoint, load_buffer, read_state, rng_state,
-                                     segment_seed, set_rng_state, write_checkpoint)
+from sms.training.checkpoint import (checkpoint_dirs, latest_checkpoint, load_buffer, missing_reward_inputs,
+                                     read_state, rng_state, segment_seed, set_rng_state, write_checkpoint)
 
 log = logging.getLogger("sms.train")
 
@@ -217,6 +217,11 @@ class Trainer:
                                  f"model/critic={critic} (this run: {self.cfg.model.encoder.layout}, "
                                  f"{self.cfg.model.critic.name}): add those two overrides to continue it") from None
             raise ValueError(f"checkpoint {path} does not fit this model ({first}): use another run_dir") from None
+        missing = missing_reward_inputs(path / "buffer", self.reward_kernel) if (path / "buffer").exists() else []
+        if missing:
+            raise ValueError(f"checkpoint {path}: its replay buffer has no reward inputs {missing} of task "
+                             f"{self.cfg.task.name} (written by an older sms); continue it with that version, or "
+                             f"use another run_dir")
         try:
             self.frames, self.updates = int(state["frames"]), int(state["updates"])
             self.stage_no, self.stage_frames = int(state["stage"]), int(state["stage_frames"])
