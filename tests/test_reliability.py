@@ -290,6 +290,18 @@ def test_checkpoints_have_a_manifest_and_keep_the_last_n(trained_run, tmp_path):
     assert [p.name for p in checkpoint_dirs(run)] == ["ckpt-120", "ckpt-160"]
 
 
+def test_load_buffer_false_continues_the_networks_with_an_empty_buffer(trained_run, tmp_path):
+    """``checkpoint.load_buffer=false``: the run continues from the checkpoint's networks and counters, its
+    replay buffer left on disk unread (the buffer starts empty); the default reads it back."""
+    run = _copy(trained_run, tmp_path / "run")
+    full = _trainer(run, CKPT_TINY, stage=1)
+    assert full.frames == 120 and len(full.buffer) == 120
+    empty = _trainer(run, [*CKPT_TINY, "checkpoint.load_buffer=false"], stage=1)
+    assert empty.frames == 120 and len(empty.buffer) == 0
+    a, b = full.agent.loss.state_dict(), empty.agent.loss.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the same networks
+
+
 @pytest.mark.parametrize("damage", ["flip_state_byte", "truncate_buffer_file", "no_manifest", "extra_file"])
 def test_corrupted_or_partial_checkpoint_falls_back_to_the_previous_with_a_warning(trained_run, tmp_path, damage,
                                                                                   caplog):

@@ -50,6 +50,8 @@ replay_buffer:
 checkpoint:
   interval: 10000            # frames between checkpoints (plus one at the end of each stage)
   save_buffer: true          # include the replay buffer (needed to continue with +stage=N)
+  load_buffer: true          # continue with the checkpoint's replay buffer (false: its networks, optimisers and
+                             # counters, with an empty buffer: e.g. a buffer an older sms wrote)
   keep: 2                    # newest checkpoints kept (a corrupted newest falls back to the previous)
 
 hydra:

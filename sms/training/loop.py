@@ -217,11 +217,12 @@ class Trainer:
                                  f"model/critic={critic} (this run: {self.cfg.model.encoder.layout}, "
                                  f"{self.cfg.model.critic.name}): add those two overrides to continue it") from None
             raise ValueError(f"checkpoint {path} does not fit this model ({first}): use another run_dir") from None
-        missing = missing_reward_inputs(path / "buffer", self.reward_kernel) if (path / "buffer").exists() else []
+        buffered = (path / "buffer").exists() and self.cfg.checkpoint.load_buffer
+        missing = missing_reward_inputs(path / "buffer", self.reward_kernel) if buffered else []
         if missing:
             raise ValueError(f"checkpoint {path}: its replay buffer has no reward inputs {missing} of task "
-                             f"{self.cfg.task.name} (written by an older sms); continue it with that version, or "
-                             f"use another run_dir")
+                             f"{self.cfg.task.name} (written by an older sms); continue it with that version, "
+                             f"without its buffer (checkpoint.load_buffer=false), or use another run_dir")
         try:
             self.frames, self.updates = int(state["frames"]), int(state["updates"])
             self.stage_no, self.stage_frames = int(state["stage"]), int(state["stage_frames"])
@@ -229,7 +230,7 @@ class Trainer:
             self.fault_counts.update(state["fault_counts"])
             self.history = list(state["history"])
             self._stage_stats = state.get("stage_stats")
-            if (path / "buffer").exists():
+            if buffered:
                 load_buffer(self.buffer, path / "buffer")
             set_rng_state(state["rng"])
             if "sampler_rng" in state:
