@@ -430,9 +430,13 @@ def _steps_up(env, excitation) -> int:
 
 
 def test_quiet_stance_is_the_reference_and_the_start():
+    from sms.evaluation.walk_report import reference_summary
+
     env = _stage1()
     env.reset()
     task = env.task
+    summary = reference_summary(task)  # what sms.evaluate reports: a still pose has no speed and no cycle
+    assert summary["kind"] == "quiet stance" and summary["speed_m_s"] == 0.0 and np.isnan(summary["cycle_s"])
     assert task.switches == {"quiet_stance": True, "static_activation": True,
                              "postural_tone": True}  # stage 1 as configured
     stance, clip = task.reference, task.clip
@@ -447,6 +451,8 @@ def test_quiet_stance_is_the_reference_and_the_start():
     env = _stage1(quiet_stance=False)
     env.reset()
     assert env.task.reference is env.task.clip
+    clip = reference_summary(env.task)
+    assert clip["kind"] == "clip" and clip["cycle_s"] == pytest.approx(env.task.clip.duration)
     env.close()
 
 

@@ -158,11 +158,17 @@ def _summary(values: list[Any]) -> Any:
 
 
 def reference_summary(task) -> dict[str, Any]:
-    """The reference's own speed and cycle as the task plays it, and the clip's before ``cadence_scale``."""
+    """The reference's own speed and cycle as the task plays it, and the clip's before ``cadence_scale``;
+    a still reference (the quiet stance of ``stand``) has speed 0 and no cycle (NaN), and says so in ``kind``."""
     ref = task.reference
     scale = float(ref.provenance.get("time_scale", 1.0))
     leg = reference_leg_length(ref)
-    return {"speed_m_s": ref.mean_speed, "cycle_s": ref.duration, "cadence_scale": scale,
+    if ref.provenance.get("kind") == "quiet stance":
+        nan = float("nan")
+        return {"kind": "quiet stance", "speed_m_s": 0.0, "cycle_s": nan, "cadence_scale": scale,
+                "clip_speed_m_s": 0.0, "clip_cycle_s": nan, "dimensionless_speed": 0.0,
+                "right_heel_strike_phase": nan}
+    return {"kind": "clip", "speed_m_s": ref.mean_speed, "cycle_s": ref.duration, "cadence_scale": scale,
             "clip_speed_m_s": ref.mean_speed / scale, "clip_cycle_s": ref.duration * scale,
             "dimensionless_speed": gait.dimensionless_speed(ref.mean_speed, leg) if np.isfinite(leg) else float("nan"),
             "right_heel_strike_phase": reference_heel_strike_phase(ref)}
