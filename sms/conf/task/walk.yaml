@@ -19,7 +19,8 @@ collector:
 # default start (median group action 0, pre-tanh std 1, alpha 0.1, 2,000 random frames) the actor left its
 # initialisation within a few hundred updates of an untrained critic and co-contracted (effort 0.15-0.37,
 # episodes 50-75 steps after 33-55k frames); with these, 125-133 steps at 31-35k frames, effort 0.002-0.05
-# (the postural tone alone: 138).  Sizes of the networks are left to the run (CPU runs shrink them).
+# (the postural tone alone: 138), and stage 1 reaches its success threshold at 194,450 frames (the policy
+# stands the 4 s, 3.4 cm from the stance).  Sizes of the networks are left to the run (CPU runs shrink them).
 optim:
   actor_delay_frames: 10000  # the critics learn alone from the first 10,000 frames
 model:
