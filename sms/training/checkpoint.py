@@ -73,10 +73,9 @@ def missing_reward_inputs(path: Path, kernel) -> list[str]:
     written by an sms whose task measured fewer (walk before ``keypoint_frame``) cannot be relabelled."""
     if kernel is None or not (path / "rows").is_dir():
         return []
-    from tensordict import TensorDict
-
-    keys = set(TensorDict.load_memmap(path / "rows").keys(True, True))
-    return [k for k in kernel.inputs() if ("next", "reward_inputs", k) not in keys]
+    # (from the files, as load_buffer's size check reads them: load_memmap would zero-fill a short file)
+    inputs = path / "rows" / "next" / "reward_inputs"
+    return [k for k in kernel.inputs() if not (inputs / f"{k}.memmap").is_file()]
 
 
 def load_buffer(buffer, path: Path) -> None:

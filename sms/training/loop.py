@@ -218,7 +218,10 @@ class Trainer:
                                  f"{self.cfg.model.critic.name}): add those two overrides to continue it") from None
             raise ValueError(f"checkpoint {path} does not fit this model ({first}): use another run_dir") from None
         buffered = (path / "buffer").exists() and self.cfg.checkpoint.load_buffer
-        missing = missing_reward_inputs(path / "buffer", self.reward_kernel) if buffered else []
+        try:
+            missing = missing_reward_inputs(path / "buffer", self.reward_kernel) if buffered else []
+        except Exception as e:  # noqa: BLE001 - a damaged buffer's metadata raises anything
+            raise unusable(e) from None
         if missing:
             raise ValueError(f"checkpoint {path}: its replay buffer has no reward inputs {missing} of task "
                              f"{self.cfg.task.name} (written by an older sms); continue it with that version, "
