@@ -166,7 +166,7 @@ class LoggerConfig:
 class CheckpointConfig:
     interval: int = 10_000  # frames between checkpoints (and one at the end of every stage)
     save_buffer: bool = True  # include the replay buffer (needed to continue a stage)
-    load_buffer: bool = True  # continue with the checkpoint's replay buffer (false: its networks, optimisers and counters, an empty buffer)
+    load_buffer: bool = True  # continue with the checkpoint's replay buffer (false: networks and counters, empty buffer)
     keep: int = 2  # newest checkpoints kept (older ones deleted; a corrupted newest falls back to the previous)
 
 
