@@ -221,17 +221,17 @@ class Walk(SMSTask):
     def reference_keypoints(self) -> np.ndarray:
         return self.current_frame.keypoints[self._kp_index]
 
-    def keypoint_sq_errors(self, physics, local: bool = False) -> np.ndarray:
-        """Squared distance of each keypoint to the reference's; ``local``: each relative to its own pelvis'
-        horizontal position (the ``keypoint_frame`` 1 comparison)."""
+    def keypoint_sq_errors(self, physics) -> tuple[np.ndarray, np.ndarray]:
+        """Squared distance of each keypoint to the reference's, in the world and with each keypoint relative
+        to its own pelvis' horizontal position (the ``keypoint_frame`` 1 comparison), from one difference."""
         d = self.keypoint_positions(physics) - self.reference_keypoints()
-        if local:
-            d[:, :2] -= self.views(physics).pelvis_xy() - self.current_frame.root_pos[:2]
-        return np.sum(d**2, axis=1)
+        world = np.sum(d**2, axis=1)
+        d[:, :2] -= self.views(physics).pelvis_xy() - self.current_frame.root_pos[:2]
+        return world, np.sum(d**2, axis=1)
 
     def keypoint_error(self, physics) -> float:
         """Mean keypoint distance to the reference (m)."""
-        return float(np.mean(np.sqrt(self.keypoint_sq_errors(physics))))
+        return float(np.mean(np.sqrt(self.keypoint_sq_errors(physics)[0])))
 
     def tracking_error(self, physics) -> float:
         """The advancement metric ``tracking_error`` (``("info", "tracking_error")``): :meth:`keypoint_error`."""
@@ -350,8 +350,7 @@ class Walk(SMSTask):
     def reward_inputs(self, physics) -> dict[str, Any]:
         """The raw errors the kernel's terms, failure and success are made of (:mod:`sms.envs.rewards.walk`)."""
         views = self.views(physics)
-        d2 = self.keypoint_sq_errors(physics)
-        d2_local = self.keypoint_sq_errors(physics, local=True)
+        d2, d2_local = self.keypoint_sq_errors(physics)
         e = self.joint_errors(physics)
         act = views.activations()
         return {

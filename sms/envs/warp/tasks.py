@@ -154,6 +154,11 @@ class BatchedReference:
         return (self.root_pos[j] - self.root_pos[i]) / self.dt
 
 
+def _minus_xy(d: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """``d`` (``(worlds, keypoints, 3)``) with each world's horizontal ``shift`` (``(worlds, 2)``) taken off x, y."""
+    return torch.cat([d[..., :2] - shift[:, None, :], d[..., 2:]], dim=-1)
+
+
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.linalg.cross(a, b, dim=-1)
 
@@ -194,21 +199,18 @@ class WalkBatch(BatchedTask):
         t_next = self.t + self.dt * self.playback
         d = self.reference.keypoints_at(t_next, self._kp_rows) - self._keypoints(view)
         if self.local:  # :meth:`Walk._reference_obs`: each relative to its pelvis' horizontal position
-            shift = self.reference.root_position_at(t_next)[:, :2] - self._pelvis_xy(view)
-            d = torch.cat([d[..., :2] - shift[:, None, :], d[..., 2:]], dim=-1)
+            d = _minus_xy(d, self.reference.root_position_at(t_next)[:, :2] - self._pelvis_xy(view))
         return {"phase": torch.stack([torch.sin(ph), torch.cos(ph)], dim=-1),
                 "reference": d.reshape(self.num_worlds, -1)}
 
     def _pelvis_xy(self, view):
         return view("xpos")[:, self.pelvis, :2].to(torch.float64)
 
-    def _sq_errors(self, view, local: bool = False):
-        """:meth:`Walk.keypoint_sq_errors` of every world."""
+    def _sq_errors(self, view):
+        """:meth:`Walk.keypoint_sq_errors` of every world: world and pelvis-relative, from one difference."""
         d = self._keypoints(view) - self.reference.keypoints_at(self.t, self._kp_rows)
-        if local:
-            shift = self._pelvis_xy(view) - self.reference.root_position_at(self.t)[:, :2]
-            d = torch.cat([d[..., :2] - shift[:, None, :], d[..., 2:]], dim=-1)
-        return (d * d).sum(-1)
+        local = _minus_xy(d, self._pelvis_xy(view) - self.reference.root_position_at(self.t)[:, :2])
+        return (d * d).sum(-1), (local * local).sum(-1)
 
     def pelvis_velocity(self, view) -> torch.Tensor:
         """World linear velocity of the pelvis' centre of mass (``mj_objectVelocity`` of the body, world frame)."""
@@ -218,7 +220,7 @@ class WalkBatch(BatchedTask):
         return cvel[:, 3:] - _cross(pos - com, cvel[:, :3])
 
     def reward_inputs(self, view):
-        d2, d2_local = self._sq_errors(view), self._sq_errors(view, local=True)
+        d2, d2_local = self._sq_errors(view)
         ones = (self.num_worlds, 1)
         if self._joints is not None:
             e = self._read(view, self._joints).to(torch.float64) - self.reference.qpos_at(self.t, self._joint_cols)
