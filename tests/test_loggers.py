@@ -133,6 +133,29 @@ def _wandb_scalars(run_file: Path) -> dict[str, dict[int, float]]:
     return dict(out)
 
 
+def _wait_for_exit_record(run_file: Path, timeout: float = 60.0) -> None:
+    """wandb's service process writes the ``.wandb`` file; ``finish()`` can return before it has written the
+    last rows (CI once read a file without the last step). Its ``exit`` record comes last: wait for it."""
+    import time
+
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    deadline = time.monotonic() + timeout
+    while True:
+        kinds = []
+        try:
+            for raw in _wandb_records(run_file):
+                record = pb.Record()
+                record.ParseFromString(raw)
+                kinds.append(record.WhichOneof("record_type"))
+        except Exception:  # a record still being written
+            kinds.append("partial")
+        if "exit" in kinds:
+            return
+        assert time.monotonic() < deadline, f"no exit record in {run_file} after {timeout} s: {kinds[-5:]}"
+        time.sleep(0.2)
+
+
 def test_wandb_logger_offline_writes_the_csv_loggers_scalars(tmp_path, csv_run, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")  # nothing leaves this machine
@@ -140,6 +163,7 @@ def test_wandb_logger_offline_writes_the_csv_loggers_scalars(tmp_path, csv_run, 
     tr = _train(tmp_path / "run", "wandb", "logger.offline=true")
     runs = list((tmp_path / "run" / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
     assert len(runs) == 1, runs
+    _wait_for_exit_record(runs[0])
     _same_as_csv(_wandb_scalars(runs[0]), _history(tr), csv_run[0])
 
 
