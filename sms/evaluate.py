@@ -145,7 +145,7 @@ USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR  [episodes=20] [s
   body      the body (policy=reference: default the task's; with a run: must be its body)
   episodes  number of episodes (default 20)
   stage     curriculum stage of the evaluated env (default: the checkpoint's stage; reference: the first stage
-            in which the reference plays at real time; zero, random: 1)
+            in which the clip plays at real time, from a random phase; zero, random: 1)
   out       where metrics.json, the figures and the video go (default: the run directory; reference:
             runs/<task>/reference)
   video     the video of the first episodes: a path ending in .mp4 or .gif (default OUT/episode.mp4), or none

@@ -158,6 +158,78 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
                   keypoint_names=ref.keypoint_names, keypoints=ref.keypoints)
 
 
+def _still(ref: Reference, at=(0.3, -0.2)) -> Reference:
+    """A still two-frame stance: the clip's first joint angles, its pelvis moved to ``at`` (x, y)."""
+    f = ref.frame(0.0)
+    shift = np.array([at[0] - f.root_pos[0], at[1] - f.root_pos[1], 0.0])
+    return Reference(dt=ref.dt, joint_names=ref.joint_names, qpos=np.stack([f.qpos] * 2),
+                     root_pos=np.stack([f.root_pos + shift] * 2), root_quat=np.stack([f.root_quat] * 2),
+                     keypoint_names=ref.keypoint_names, keypoints=np.stack([f.keypoints + shift] * 2), loop=False)
+
+
+def test_gait_initiation_starts_still_and_becomes_the_clip():
+    from sms.envs.reference import gait_initiation
+
+    clip = load_reference()
+    still = _still(clip)
+    init = gait_initiation(still, clip, start_phase=0.2, seconds=1.0, walk_seconds=4.0)
+    assert not init.loop and init.duration == pytest.approx(5.0, abs=clip.dt)
+    f0, s0 = init.frame(0.0), still.frame(0.0)
+    np.testing.assert_allclose(f0.qpos, s0.qpos, atol=1e-12)
+    np.testing.assert_allclose(f0.keypoints, s0.keypoints, atol=1e-12)
+    # it starts (nearly) still: finite differences over its first 33 ms, in which the blend weight reaches 0.003
+    clip_speed = max(np.abs(clip.frame(t).qvel).max() for t in np.arange(0, clip.duration, clip.dt))
+    assert np.abs(f0.root_vel).max() < 0.01 and np.abs(f0.qvel).max() < 0.05 * clip_speed
+    # after the initiation it is the clip at clip time start + tau - seconds / 2, its pelvis on the stance's
+    t0 = 0.2 * clip.duration
+    move = np.array([*(s0.root_pos[:2] - clip.frame(t0).root_pos[:2]), 0.0])
+    for tau in (33 * init.dt, 80 * init.dt):  # (frame times past 1 s: no interpolation between frames)
+        f, c = init.frame(tau), clip.frame(t0 + tau - 0.5)
+        np.testing.assert_allclose(f.qpos, c.qpos, atol=1e-9)
+        np.testing.assert_allclose(f.root_pos, c.root_pos + move, atol=1e-9)
+        np.testing.assert_allclose(f.keypoints, c.keypoints + move, atol=1e-9)
+        ahead = clip.frame(t0 + tau - 0.5 + init.dt).root_pos  # (velocities: differences to the next frame)
+        np.testing.assert_allclose(f.root_vel, (ahead - c.root_pos) / init.dt, atol=1e-9)
+        assert f.phase == pytest.approx(c.phase, abs=1e-9)  # the gait's phase, not the time over the frames
+    # the walking speed grows from 0 to the clip's
+    speeds = [np.linalg.norm(init.frame(t).root_vel[:2]) for t in (0.1, 0.5, 0.9, 1.5)]
+    assert speeds[0] < 0.1 < speeds[1] < speeds[2] and speeds[3] == pytest.approx(clip.mean_speed, rel=0.3)
+    shorter = gait_initiation(still, clip, start_phase=0.2, seconds=0.5, walk_seconds=4.0)
+    assert np.linalg.norm(shorter.frame(0.5).root_vel[:2]) > 2 * np.linalg.norm(init.frame(0.5).root_vel[:2])
+    resampled = init.resample(0.02)  # the phases go along
+    assert resampled.phase(2.0) == pytest.approx(init.phase(2.0), abs=0.02)
+    with pytest.raises(ReferenceError, match="phase in \\[0, 1\\)"):
+        gait_initiation(still, clip, start_phase=1.0, seconds=1.0)
+    with pytest.raises(ReferenceError, match="seconds >= 0"):
+        gait_initiation(still, clip, start_phase=0.2, seconds=-1.0)
+    with pytest.raises(ReferenceError, match="phases must be one number in \\[0, 1\\) per frame"):
+        Reference(dt=clip.dt, joint_names=clip.joint_names, qpos=clip.qpos, root_pos=clip.root_pos,
+                  root_quat=clip.root_quat, keypoint_names=clip.keypoint_names, keypoints=clip.keypoints,
+                  phases=np.ones(clip.num_frames))
+
+
+def test_batched_reference_phase_and_keypoints_match_the_reference():
+    """The warp backend's :class:`BatchedReference` reads a gait initiation (per-frame phases, not looped)
+    as :meth:`Reference.frame` does."""
+    import torch
+
+    from sms.envs.reference import gait_initiation
+    from sms.envs.warp.tasks import BatchedReference
+
+    clip = load_reference()
+    init = gait_initiation(_still(clip), clip, start_phase=0.7, seconds=1.0, walk_seconds=3.0)
+    for ref in (init, clip):
+        batch = BatchedReference(ref, "cpu")
+        t = torch.tensor([0.0, 0.37, 1.21, 2.9, 9.0], dtype=torch.float64)
+        rows = torch.arange(len(ref.keypoint_names))
+        frames = [ref.frame(float(x)) for x in t]
+        np.testing.assert_allclose(batch.phase(t).numpy(), [f.phase for f in frames], atol=1e-9)
+        np.testing.assert_allclose(batch.keypoints_at(t, rows).numpy(), np.stack([f.keypoints for f in frames]),
+                                   atol=1e-9)
+        np.testing.assert_allclose(batch.root_velocity_at(t).numpy(), np.stack([f.root_vel for f in frames]),
+                                   atol=1e-9)
+
+
 # ---------------------------------------------------------------- joint CSV
 MYOLEGS_JOINTS = ["hip_flexion_r", "hip_adduction_r", "hip_rotation_r", "knee_angle_r", "ankle_angle_r",
                   "hip_flexion_l", "hip_adduction_l", "hip_rotation_l", "knee_angle_l", "ankle_angle_l"]

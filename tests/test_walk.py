@@ -15,11 +15,20 @@ from sms.evaluation import walk as walk_eval
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _clip_stage(number: int = 2, **switches):
+    """Stage ``number`` of walk tracking the clip from a random phase (stage 2 without its gait initiation)."""
+    from sms.envs.tasks import resolve_stage
+
+    st = resolve_stage("walk", number)
+    off = {"gait_initiation": False, "static_activation": False, "postural_tone": False}
+    return dataclasses.replace(st, switches={**st.switches, **off, **switches})
+
+
 @pytest.fixture(scope="module")
 def legs():
     from sms.envs.tasks import build_composer_env
 
-    env = build_composer_env("walk", stage=2, body="myolegs", seed=0)
+    env = build_composer_env("walk", stage=_clip_stage(), body="myolegs", seed=0)
     env.reset()
     yield env
     env.close()
@@ -113,7 +122,7 @@ def test_reference_state_initialisation_at_random_phase():
 
     starts = []
     for seed in (0, 1):
-        env = build_composer_env("walk", stage=2, body="myolegs", seed=seed)
+        env = build_composer_env("walk", stage=3, body="myolegs", seed=seed)  # (stage 2 starts in the stance)
         env.reset()
         task = env.task
         starts.append(task.reference_time)
@@ -437,8 +446,8 @@ def test_quiet_stance_is_the_reference_and_the_start():
     task = env.task
     summary = reference_summary(task)  # what sms.evaluate reports: a still pose has no speed and no cycle
     assert summary["kind"] == "quiet stance" and summary["speed_m_s"] == 0.0 and np.isnan(summary["cycle_s"])
-    assert task.switches == {"quiet_stance": True, "static_activation": True,
-                             "postural_tone": True}  # stage 1 as configured
+    assert task.switches == {"quiet_stance": True, "static_activation": True, "postural_tone": True,
+                             "gait_initiation": False}  # stage 1 as configured
     stance, clip = task.reference, task.clip
     assert stance is not clip and stance.provenance["kind"] == "quiet stance"
     np.testing.assert_array_equal(stance.frame(0.0).keypoints, stance.frame(1.0).keypoints)  # one still pose
@@ -520,4 +529,46 @@ def test_keypoint_frame_pelvis_judges_the_pose_not_the_lag():
     assert float(kernel.success(x, world)) == 0.0 and float(kernel.reward_terms(x, world)["keypoints"]) < 0.01
     with pytest.raises(ValueError, match="keypoint_frame of task walk must be 0 \\(world\\) or 1"):
         task.apply_stage({}, {"keypoint_frame": 0.5})
+    env.close()
+
+
+def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
+    """Stage 2 (``gait_initiation``): every episode starts in the quiet stance, still, at reference time 0
+    (whatever the seed), with the stance's activation and tone; the reference then walks into the clip, its
+    keypoints where the body puts them in its pose (a replay tracks it exactly, mid-blend too).  Exciting
+    nothing holds on longer than from the clip's moving start."""
+    from sms.envs.tasks import build_composer_env, resolve_stage
+
+    st = resolve_stage("walk", 2)
+    assert st.switches == {"gait_initiation": True, "static_activation": True, "postural_tone": True}
+    for seed in (0, 1):
+        env = build_composer_env("walk", stage=2, body="myolegs", seed=seed)
+        env.reset()
+        task, physics = env.task, env.physics
+        ref = task.reference
+        assert ref.provenance["kind"] == "gait initiation" and task.reference_time == 0.0
+        assert task.keypoint_error(physics) < 1e-9 and np.abs(physics.data.qvel).max() < 0.1
+        np.testing.assert_allclose(task.tone, physics.data.act)  # the stance's static activation, as a tone
+        assert np.linalg.norm(ref.frame(0.0).root_vel[:2]) < 0.01
+        assert np.linalg.norm(ref.frame(2.0).root_vel[:2]) == pytest.approx(task.clip.mean_speed, rel=0.3)
+        if seed == 0:
+            env.close()
+    task.replay_to(physics, 0.5)  # mid-blend (between frames: 5 um; blended keypoint positions were 1.8 cm off)
+    assert task.keypoint_error(physics) < 1e-4
+    task.replay_to(physics, 0.0)
+    walked = _steps_up(env, lambda ph: np.zeros(ph.model.nu))
+    moving = build_composer_env("walk", stage=_clip_stage(), body="myolegs", seed=0)
+    moving.reset()
+    from_clip = _steps_up(moving, lambda ph: np.zeros(ph.model.nu))
+    assert walked >= 3 * from_clip, (walked, from_clip)  # measured on myolegs: 124 against 15 steps
+    moving.close()
+    # initiation_time sets how fast it speeds up; bad values and both stance switches are one clear error
+    half = task.reference.frame(0.5).root_vel[:2]
+    task.apply_stage(st.reward_weights, {**st.constraints, "initiation_time": 0.5}, st.switches)
+    assert np.linalg.norm(task.reference.frame(0.5).root_vel[:2]) > 2 * np.linalg.norm(half)
+    with pytest.raises(ValueError, match="initiation_phase of task walk must be in \\[0, 1\\)"):
+        task.apply_stage({}, {"initiation_phase": 1.0}, st.switches)
+    with pytest.raises(ValueError, match="quiet_stance and gait_initiation of task walk exclude each other"):
+        task.apply_stage({}, {}, {"quiet_stance": True, "gait_initiation": True})
+    assert task.constraints["initiation_phase"] == 0.2 and not task.switches["quiet_stance"]  # (left as it was)
     env.close()

@@ -34,9 +34,10 @@ def replay_reference(task: str = "walk", episodes: int = 1, stage: int | None = 
     from sms.curricula import load_curriculum
 
     get_task(task)
-    if stage is None:  # the first stage in which the reference plays at real time
+    if stage is None:  # the first stage in which the clip plays at real time (not a stance, nor walks out of one)
         cur = load_curriculum(task)
-        stage = next((i + 1 for i, s in enumerate(cur.stages) if s.constraints.get("playback", 1.0) == 1.0), 1)
+        stage = next((i + 1 for i, s in enumerate(cur.stages) if s.constraints.get("playback", 1.0) == 1.0
+                      and not (s.switches.get("quiet_stance") or s.switches.get("gait_initiation"))), 1)
     env = build_composer_env(task, stage=stage, body=body, seed=seed, **(options or {}))
     t_task = env.task
     from sms.evaluation import evaluator_for

@@ -19,7 +19,12 @@ stages:
     # keypoints relative to the pelvis (the body's, the reference's): a body that lags the walking reference is
     # judged on its pose, root_velocity rewards its progress (in the world frame it is 0.30 m behind in 0.3-0.5 s)
     constraints: {playback: 1.0, init_phase_max: 1.0, keypoint_scale: 0.15, joint_scale: 0.5,
-                  max_keypoint_error: 0.30, tolerance: 0.10, noncritical_range: 0.1, keypoint_frame: 1}
+                  max_keypoint_error: 0.30, tolerance: 0.10, noncritical_range: 0.1, keypoint_frame: 1,
+                  initiation_time: 1.0, initiation_phase: 0.2}
+    # start where stage 1 ended, in the quiet stance, still, with its tone, and walk into the clip over 1 s (a gait
+    # initiation, from the left foot's mid-swing): from the clip's moving start at a random phase, every episode of
+    # the stand policy's continuation ended by tracking within 1.1 s (117,450 frames; RESULTS.md "walk")
+    switches: {gait_initiation: true, static_activation: true, postural_tone: true}
     refinement: {start: 0.0, max: 0.25, ramp_start: 0, ramp_frames: 100000}
     advance: {frames: 1000000, metric: success, threshold: 0.8, window: 50}
   - name: walk_strict                            # strict keypoint and joint tracking: multi-joint coordination

@@ -38,7 +38,7 @@ import numpy as np
 from sms.geometry import quat_conj, quat_mul, quat_normalize
 
 
-__all__ = ["DATA_DIR", "DEFAULT_WALK", "Frame", "Reference", "ReferenceError", "load_reference"]
+__all__ = ["DATA_DIR", "DEFAULT_WALK", "Frame", "Reference", "ReferenceError", "gait_initiation", "load_reference"]
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_WALK = DATA_DIR / "humanoid3d_walk.npz"
@@ -98,8 +98,13 @@ class Reference:
     loop: bool = True
     provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
     source: str = "<memory>"
+    #: the gait phase of each frame in [0, 1), for frames that are not one cycle (a :func:`gait_initiation`);
+    #: None: the time over the cycle
+    phases: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.phases is not None:
+            self.phases = np.asarray(self.phases, dtype=np.float64)
         self.qpos = np.asarray(self.qpos, dtype=np.float64)
         self.root_pos = np.asarray(self.root_pos, dtype=np.float64)
         self.root_quat = quat_normalize(np.asarray(self.root_quat, dtype=np.float64))
@@ -130,6 +135,9 @@ class Reference:
             if not np.isfinite(arr).all():
                 bad = int(np.argwhere(~np.isfinite(arr.reshape(n, -1)))[0, 0])
                 raise ReferenceError(f"{where}: non-finite {name} at frame {bad}")
+        if self.phases is not None and (self.phases.shape != (n,) or not np.all((self.phases >= 0) & (self.phases < 1))):
+            raise ReferenceError(f"{where}: phases must be one number in [0, 1) per frame ({n}), "
+                                 f"got shape {self.phases.shape}")
 
     # ------------------------------------------------------------ timing
     @property
@@ -156,7 +164,11 @@ class Reference:
         return float(np.linalg.norm(d) / self.duration)
 
     def phase(self, t: float) -> float:
-        """Position in the cycle, in [0, 1)."""
+        """Position in the cycle, in [0, 1) (with :attr:`phases`: theirs, interpolated the short way round)."""
+        if self.phases is not None:
+            i, j, a, _ = self._locate(t)
+            step = (self.phases[j] - self.phases[i] + 0.5) % 1.0 - 0.5
+            return float((self.phases[i] + a * step) % 1.0)
         T = self.duration
         if self.loop:
             return float((t % T) / T)
@@ -207,6 +219,7 @@ class Reference:
             root_pos=np.stack([f.root_pos for f in frames]), root_quat=np.stack([f.root_quat for f in frames]),
             keypoint_names=list(self.keypoint_names), keypoints=np.stack([f.keypoints for f in frames]),
             loop=self.loop, provenance=dict(self.provenance, resampled_dt=new_dt), source=self.source,
+            phases=None if self.phases is None else np.array([self.phase(t) for t in times]),
         )
 
     def time_scaled(self, factor: float) -> "Reference":
@@ -240,13 +253,61 @@ class Reference:
                 "keypoint_names": self.keypoint_names, "num_frames": self.num_frames,
                 "duration_s": self.duration, "mean_speed_m_s": self.mean_speed, "provenance": self.provenance}
         tmp = path.with_name(f".{path.stem}.tmp.npz")
+        extra = {} if self.phases is None else {"phases": self.phases}
         np.savez_compressed(tmp, qpos=self.qpos, root_pos=self.root_pos, root_quat=self.root_quat,
-                            keypoints=self.keypoints, meta=np.array(json.dumps(meta)))
+                            keypoints=self.keypoints, meta=np.array(json.dumps(meta)), **extra)
         tmp_json = path.with_name(f".{path.stem}.tmp.json")
         tmp_json.write_text(json.dumps(meta, indent=1, default=float) + "\n")
         tmp.replace(path)
         tmp_json.replace(path.with_suffix(".json"))
         return path
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def gait_initiation(stance: Reference, clip: Reference, *, start_phase: float, seconds: float,
+                    walk_seconds: float = 30.0) -> Reference:
+    """A still ``stance`` that starts walking into ``clip``: a non-looped reference of ``seconds`` of
+    initiation, then ``walk_seconds`` of the clip (after them it holds its last frame).
+
+    The clip starts at ``start_phase`` with its pelvis moved onto the stance's; its clock runs at
+    ``w(tau)`` times real time, where ``w`` rises from 0 to 1 over ``seconds`` as a smoothstep, so the
+    walking speed grows from 0 to the clip's; pose (joint angles, pelvis height and orientation, keypoints
+    relative to the pelvis) is the blend ``(1 - w) stance + w clip``.  It starts still (every velocity 0)
+    and, after ``seconds``, is the clip (moved) at clip time ``start + tau - seconds / 2``.  Its
+    :attr:`~Reference.phases` are the clip's, so a phase observation stays the gait's.
+    """
+    if not (np.isfinite(seconds) and seconds >= 0):
+        raise ReferenceError(f"a gait initiation lasts seconds >= 0, got {seconds}")
+    if not 0.0 <= start_phase < 1.0:
+        raise ReferenceError(f"a gait initiation starts the clip at a phase in [0, 1), got {start_phase}")
+    if stance.joint_names != clip.joint_names or stance.keypoint_names != clip.keypoint_names:
+        raise ReferenceError(f"{stance.source} and {clip.source} name different joints or keypoints")
+    dt = clip.dt
+    tau = np.arange(int(np.ceil((seconds + walk_seconds) / dt)) + 1) * dt
+    x = np.clip(tau / seconds, 0.0, 1.0) if seconds > 0 else np.ones_like(tau)
+    w = _smoothstep(x)
+    # clip time: its start plus the integral of w (the smoothstep's: seconds (x^3 - x^4 / 2))
+    t0 = start_phase * clip.duration
+    clock = t0 + seconds * (x**3 - 0.5 * x**4) + np.maximum(tau - seconds, 0.0)
+    still, first = stance.frame(0.0), clip.frame(t0)
+    shift = np.array([*(still.root_pos[:2] - first.root_pos[:2]), 0.0])
+    frames = [clip.frame(t) for t in clock]
+    wc = w[:, None]
+    qpos = (1 - wc) * still.qpos + wc * np.stack([f.qpos for f in frames])
+    root = (1 - wc) * still.root_pos + wc * (np.stack([f.root_pos for f in frames]) + shift)
+    quat = np.stack([_slerp(still.root_quat, f.root_quat, a) for f, a in zip(frames, w)])
+    rel = (1 - wc[:, :, None]) * (still.keypoints - still.root_pos) + wc[:, :, None] * np.stack(
+        [f.keypoints - f.root_pos for f in frames])
+    return Reference(dt=dt, joint_names=list(clip.joint_names), qpos=qpos, root_pos=root, root_quat=quat,
+                     keypoint_names=list(clip.keypoint_names), keypoints=root[:, None, :] + rel, loop=False,
+                     phases=np.array([clip.phase(t) for t in clock]) % 1.0,
+                     provenance={"kind": "gait initiation", "stance": stance.source, "clip": clip.source,
+                                 "start_phase": float(start_phase), "seconds": float(seconds)},
+                     source=f"gait initiation into {clip.source}")
 
 
 def load_reference(path: str | Path | None = None) -> Reference:
@@ -269,7 +330,7 @@ def load_reference(path: str | Path | None = None) -> Reference:
                          root_pos=arrays["root_pos"], root_quat=arrays["root_quat"],
                          keypoint_names=meta["keypoint_names"], keypoints=arrays["keypoints"],
                          loop=bool(meta.get("loop", True)), provenance=dict(meta.get("provenance", {})),
-                         source=str(path))
+                         source=str(path), phases=arrays.get("phases"))
     except ReferenceError:
         raise
     except (KeyError, TypeError, ValueError, OverflowError, RecursionError) as exc:

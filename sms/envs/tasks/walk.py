@@ -25,16 +25,21 @@ still frame) instead of the clip; ``static_activation`` starts every muscle at t
 activation that holds the start pose at rest (static optimisation,
 :mod:`sms.envs.body.statics`) instead of 0; ``postural_tone`` adds that activation to
 the policy's excitation at every step (a feedforward tone: exciting nothing holds the
-start pose, and the policy learns the corrections).
+start pose, and the policy learns the corrections); ``gait_initiation`` makes the reference
+the quiet stance walking into the clip (:func:`sms.envs.reference.gait_initiation`: over
+``initiation_time`` s the clip's clock speeds up from 0 to real time and the pose blends from
+the stance into the clip, which starts at ``initiation_phase``), and every episode starts in
+the stance, still.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 from dm_control.composer.observation import observable
 
-from sms.envs.reference import Reference, load_reference
+from sms.envs.reference import Reference, gait_initiation, load_reference
 from sms.envs.reference.keypoints import add_keypoint_sites
 from sms.envs.reference.retarget import is_noncritical
 from sms.envs.rewards.walk import WalkKernel
@@ -88,6 +93,7 @@ class Walk(SMSTask):
             self._upright_bodies = [self._pelvis]
         self._t = 0.0
         self._stance = None  # the quiet standing pose as a still reference (after compiling)
+        self._initiation = None  # (its constraints, the stance walking into the clip) with gait_initiation
         self._frame_memo = None  # (t, frame): the reference observable's next frame is after_step's frame
         self._views = None  # _Views of the physics in use (index arrays into its MjData)
         self.current_frame = self._reference.frame(0.0)
@@ -101,16 +107,37 @@ class Walk(SMSTask):
 
     # ------------------------------------------------------------- config
     def apply_stage(self, reward_weights, constraints, switches=None) -> None:
+        before = dict(self.reward_weights), dict(self.constraints), dict(self.switches)
         super().apply_stage(reward_weights, constraints, switches)
-        frame = self.constraints["keypoint_frame"]
-        if frame not in (0.0, 1.0):
-            raise ValueError(f"constraint keypoint_frame of task walk must be 0 (world) or 1 (pelvis), got {frame:g}")
+        try:
+            self._check_stage()
+        except ValueError:  # a refused stage leaves the task as it was
+            for now, then in zip((self.reward_weights, self.constraints, self.switches), before):
+                now.clear()
+                now.update(then)
+            raise
+
+    def _check_stage(self) -> None:
+        c = self.constraints
+        if c["keypoint_frame"] not in (0.0, 1.0):
+            raise ValueError(f"constraint keypoint_frame of task walk must be 0 (world) or 1 (pelvis), "
+                             f"got {c['keypoint_frame']:g}")
+        if not (np.isfinite(c["initiation_time"]) and c["initiation_time"] >= 0):
+            raise ValueError(f"constraint initiation_time of task walk must be seconds >= 0, got {c['initiation_time']:g}")
+        if not 0.0 <= c["initiation_phase"] < 1.0:
+            raise ValueError(f"constraint initiation_phase of task walk must be in [0, 1), got {c['initiation_phase']:g}")
+        if self.switches.get("quiet_stance") and self.switches.get("gait_initiation"):
+            raise ValueError("switches quiet_stance and gait_initiation of task walk exclude each other (the "
+                             "reference is the still stance, or the stance walking into the clip): turn one off")
 
     def default_switches(self):
         return {
             "quiet_stance": False,  # the reference is the body's quiet standing pose (one still frame), not the clip
             "static_activation": False,  # muscles start at the activation that holds the start pose (else 0)
             "postural_tone": False,  # that activation is added to the policy's excitation all episode (else 0)
+            # the reference is the quiet stance walking into the clip over initiation_time s (episodes start in
+            # the stance, still, whatever init_phase_max), not the clip from a random phase
+            "gait_initiation": False,
         }
 
     def default_constraints(self):
@@ -128,15 +155,28 @@ class Walk(SMSTask):
             # body's, the reference's), so a body that falls behind a walking reference is judged on its pose and
             # the root_velocity term on its progress (keypoints, success, the tracking failure, the observation)
             "keypoint_frame": 0.0,
+            # gait_initiation: seconds over which the clip's clock speeds up from 0 to real time and the pose
+            # blends from the stance into the clip, and the clip's phase it starts at (0.2: the left foot in
+            # mid-swing, the feet side by side, of the default clip)
+            "initiation_time": 1.0,
+            "initiation_phase": 0.2,
         }
 
     @property
     def reference(self) -> Reference:
-        """The reference the episodes track: the clip, or with ``quiet_stance`` the quiet standing pose."""
-        if self.switches.get("quiet_stance"):
-            if self._stance is None:
-                raise RuntimeError("the quiet stance is measured on the compiled body: reset the environment first")
+        """The reference the episodes track: the clip, with ``quiet_stance`` the quiet standing pose, with
+        ``gait_initiation`` that stance walking into the clip."""
+        stance, initiation = self.switches.get("quiet_stance"), self.switches.get("gait_initiation")
+        if (stance or initiation) and self._stance is None:
+            raise RuntimeError("the quiet stance is measured on the compiled body: reset the environment first")
+        if stance:
             return self._stance
+        if initiation:
+            key = (self.constraints["initiation_time"], self.constraints["initiation_phase"], id(self._stance))
+            if self._initiation is None or self._initiation[0] != key:
+                ref = gait_initiation(self._stance, self._reference, start_phase=key[1], seconds=key[0])
+                self._initiation = (key, self._kinematic_keypoints(ref))
+            return self._initiation[1]
         return self._reference
 
     @property
@@ -277,6 +317,14 @@ class Walk(SMSTask):
         p_root, p_pel = np.array(physics.bind(root).xpos), np.array(physics.bind(self._pelvis).xpos)
         self._root_in_pelvis_rot = r_pel.T @ r_root
         self._root_in_pelvis_pos = r_pel.T @ (p_root - p_pel)
+        # what _kinematic_keypoints needs: the model, the reference's joints' and the root's qpos, the sites
+        m = physics.model.ptr
+        self._fk_model = m
+        self._fk_qpos = np.asarray(physics.bind([walker.joints[i] for i in self._all_joint_idx]).qposadr).reshape(-1)
+        self._fk_sites = np.asarray(physics.bind(self._kp_site_list).element_id).reshape(-1)
+        free = np.flatnonzero(np.asarray(m.jnt_type) == 0)  # mjJNT_FREE: the arena's, on the walker's frame
+        self._fk_free = int(m.jnt_qposadr[free[0]]) if walker.is_free and free.size else None
+        self._initiation = None  # (rebuilt on this compiled body)
         # limited range of motion of non-critical joints, in every stage
         if self._noncritical:
             b = physics.bind(self._noncritical)
@@ -287,6 +335,26 @@ class Walk(SMSTask):
             lo = np.maximum(self._orig_range[:, 0], q0 - r)
             hi = np.minimum(self._orig_range[:, 1], q0 + r)
             b.range = np.stack([np.minimum(lo, q0), np.maximum(hi, q0)], axis=1)
+
+    def _kinematic_keypoints(self, ref: Reference) -> Reference:
+        """``ref`` with the task's keypoints where this body puts them in each frame's pose (forward kinematics
+        on a private ``MjData``): a blend of joint angles (a gait initiation) does not move the keypoints on
+        the blend of their positions (1.8 cm apart on ``sms_human`` mid-blend)."""
+        import mujoco
+
+        m = self._fk_model
+        d = mujoco.MjData(m)
+        kp = ref.keypoints.copy()
+        for n in range(ref.num_frames):
+            d.qpos[:] = m.qpos0
+            d.qpos[self._fk_qpos] = ref.qpos[n, self._all_ref_idx]
+            if self._fk_free is not None:
+                r_pel = mj_quat_to_mat(ref.root_quat[n])
+                d.qpos[self._fk_free:self._fk_free + 3] = ref.root_pos[n] + r_pel @ self._root_in_pelvis_pos
+                d.qpos[self._fk_free + 3:self._fk_free + 7] = mat_to_quat(r_pel @ self._root_in_pelvis_rot)
+            mujoco.mj_kinematics(m, d)
+            kp[n, self._kp_index] = d.site_xpos[self._fk_sites]
+        return dataclasses.replace(ref, keypoints=kp, provenance=dict(ref.provenance, keypoints="kinematics"))
 
     def _quiet_stance(self, physics) -> Reference:
         """The body's pose now (the neutral pose facing +x on the floor) as a still, two-frame reference."""
@@ -338,7 +406,7 @@ class Walk(SMSTask):
     def initialize_episode(self, physics, random_state):
         super().initialize_episode(physics, random_state)
         phase = random_state.uniform(0.0, max(1e-9, self.constraints["init_phase_max"]))
-        self._t = float(phase * self.reference.duration)
+        self._t = 0.0 if self.switches.get("gait_initiation") else float(phase * self.reference.duration)
         self.set_reference_state(physics, self._t)
 
     def after_step(self, physics, random_state):

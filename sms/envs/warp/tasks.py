@@ -117,6 +117,7 @@ class BatchedReference:
         self.qpos = torch.as_tensor(reference.qpos, **f64)
         self.root_pos = torch.as_tensor(reference.root_pos, **f64)
         self.keypoints = torch.as_tensor(reference.keypoints, **f64)
+        self.phases = None if reference.phases is None else torch.as_tensor(reference.phases, **f64)
 
     def locate(self, t: torch.Tensor):
         """``(i, j, a, k)``: frames, fraction and completed cycles of each time (as ``Reference._locate``)."""
@@ -131,6 +132,10 @@ class BatchedReference:
         return i, i + 1, (x - i), k
 
     def phase(self, t: torch.Tensor) -> torch.Tensor:
+        if self.phases is not None:  # (Reference.phase: the frames' phases, the short way round)
+            i, j, a, _ = self.locate(t)
+            step = torch.remainder(self.phases[j] - self.phases[i] + 0.5, 1.0) - 0.5
+            return torch.remainder(self.phases[i] + a * step, 1.0)
         T = self.duration
         return torch.remainder(t, T) / T if self.loop else t.clamp(0.0, T) / T
 
