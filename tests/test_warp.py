@@ -29,13 +29,14 @@ DEVICE = os.environ.get("SMS_WARP_DEVICE", "cpu")
 NO_VISION = {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}
 
 
-def _stage(task, **constraints):
-    """Stage 1 of ``task`` with some constraints changed (thresholds out of reach: no episode ends in 20 steps)."""
+def _stage(task, number=1, **constraints):
+    """Stage ``number`` of ``task`` with some constraints changed (thresholds out of reach: no episode ends in
+    20 steps)."""
     import dataclasses
 
     from sms.envs.tasks import resolve_stage
 
-    stage = dataclasses.asdict(resolve_stage(task, 1))
+    stage = dataclasses.asdict(resolve_stage(task, number))
     stage["constraints"] = {**stage["constraints"], **constraints}
     return stage
 
@@ -44,7 +45,10 @@ def _stage(task, **constraints):
 SCENES = {
     "reach": ("reach", None, 1, {}),
     "walk": ("walk", "myolegs", 1, {}),
-    "walk_relaxed": ("walk", "myolegs", 2, {}),  # the clip plays; keypoints relative to the pelvis
+    # stage 2: the stance walks into the clip (gait initiation); keypoints relative to the pelvis
+    "walk_relaxed": ("walk", "myolegs", 2, {}),
+    # stage 3: the clip from a random phase, keypoints in the world (its 0.15 m tolerance ends episodes in 20 steps)
+    "walk_strict": ("walk", "myolegs", _stage("walk", 3, max_keypoint_error=10.0), {}),
     "manip": ("manip", None, 1, {"senses": NO_VISION}),
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
@@ -65,6 +69,7 @@ TOLERANCE = {
     # so each touch sensor's share differs between the solvers while the other keys agree to 1e-4)
     "walk": {"default": 0.02, ("observation", "touch"): 0.07},
     "walk_relaxed": {"default": 0.02, ("observation", "touch"): 0.07},
+    "walk_strict": {"default": 0.02, ("observation", "touch"): 0.07},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
     "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),
               ("reward_terms", "orientation"): ("abs", 2e-4)},
