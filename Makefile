@@ -19,8 +19,12 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(PY) -m sms.train
 
+# The suite runs in TEST_WORKERS processes (pytest-xdist), each test file in one of them (its module fixtures
+# built once): 2 on this project's 2-core machines; 0 runs it serially in one process (`make test TEST_WORKERS=0`).
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 bench: $(STAMP)
 	$(PY) -m bench
