@@ -168,7 +168,7 @@ class Reference:
         if self.phases is not None:
             i, j, a, _ = self._locate(t)
             step = (self.phases[j] - self.phases[i] + 0.5) % 1.0 - 0.5
-            return float((self.phases[i] + a * step) % 1.0)
+            return float(_wrap(self.phases[i] + a * step))
         T = self.duration
         if self.loop:
             return float((t % T) / T)
@@ -263,6 +263,12 @@ class Reference:
         return path
 
 
+def _wrap(phase: np.ndarray) -> np.ndarray:
+    """``phase % 1`` in [0, 1) (a tiny negative number modulo 1 rounds to 1.0)."""
+    phase = np.mod(phase, 1.0)
+    return np.where(phase >= 1.0, 0.0, phase)
+
+
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
@@ -304,7 +310,7 @@ def gait_initiation(stance: Reference, clip: Reference, *, start_phase: float, s
         [f.keypoints - f.root_pos for f in frames])
     return Reference(dt=dt, joint_names=list(clip.joint_names), qpos=qpos, root_pos=root, root_quat=quat,
                      keypoint_names=list(clip.keypoint_names), keypoints=root[:, None, :] + rel, loop=False,
-                     phases=np.array([clip.phase(t) for t in clock]) % 1.0,
+                     phases=_wrap(np.array([clip.phase(t) for t in clock])),
                      provenance={"kind": "gait initiation", "stance": stance.source, "clip": clip.source,
                                  "start_phase": float(start_phase), "seconds": float(seconds)},
                      source=f"gait initiation into {clip.source}")
