@@ -553,6 +553,11 @@ def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
         assert np.linalg.norm(ref.frame(2.0).root_vel[:2]) == pytest.approx(task.clip.mean_speed, rel=0.3)
         if seed == 0:
             env.close()
+    from sms.evaluation.walk_report import reference_summary
+
+    summary = reference_summary(task)  # what sms.evaluate reports: the clip's cycle, not the 31 s of frames
+    assert summary["kind"] == "gait initiation" and summary["initiation_s"] == 1.0
+    assert summary["cycle_s"] == pytest.approx(task.clip.duration) and summary["speed_m_s"] == task.clip.mean_speed
     task.replay_to(physics, 0.5)  # mid-blend (between frames: 5 um; blended keypoint positions were 1.8 cm off)
     assert task.keypoint_error(physics) < 1e-4
     task.replay_to(physics, 0.0)

@@ -117,7 +117,7 @@ def episode_metrics(task, ep: list[dict[str, Any]], speed_class: str = "free",
 
     dt = task.control_timestep
     if strike_phase is None:
-        strike_phase = reference_heel_strike_phase(task.reference)
+        strike_phase = reference_heel_strike_phase(gait_reference(task))
     strikes, source = _cycles(task, ep)
     pelvis = _stack(ep, "pelvis")
     angles, ref = _stack(ep, "angles"), _stack(ep, "ref_angles")
@@ -157,10 +157,25 @@ def _summary(values: list[Any]) -> Any:
     return gait.mean_sd([float(v) for v in values])
 
 
+def gait_reference(task):
+    """The walking cycle the episodes are measured against: the task's reference, or the clip of a gait
+    initiation (its frames are the stance walking into the clip, its phases the clip's)."""
+    ref = task.reference
+    return task.clip if ref.provenance.get("kind") == "gait initiation" else ref
+
+
 def reference_summary(task) -> dict[str, Any]:
     """The reference's own speed and cycle as the task plays it, and the clip's before ``cadence_scale``;
-    a still reference (the quiet stance of ``stand``) has speed 0 and no cycle (NaN), and says so in ``kind``."""
-    ref = task.reference
+    a still reference (the quiet stance of ``stand``) has speed 0 and no cycle (NaN), and says so in ``kind``;
+    a gait initiation reports its clip's, and how long it takes to walk into it (``initiation_s``)."""
+    if task.reference.provenance.get("kind") == "gait initiation":
+        return dict(reference_summary_of(task.clip), kind="gait initiation",
+                    initiation_s=float(task.reference.provenance["seconds"]))
+    return reference_summary_of(task.reference)
+
+
+def reference_summary_of(ref) -> dict[str, Any]:
+    """:func:`reference_summary` of a reference ``ref``."""
     scale = float(ref.provenance.get("time_scale", 1.0))
     leg = reference_leg_length(ref)
     if ref.provenance.get("kind") == "quiet stance":
@@ -178,14 +193,14 @@ def walk_metrics(task, episodes: list[list[dict[str, Any]]], out_dir: str | Path
     episodes = [ep for ep in episodes if len(ep) > 1]
     if not episodes:
         return {"episodes": 0}
-    leg = reference_leg_length(task.reference)
+    leg = reference_leg_length(gait_reference(task))
     speed = float(np.nanmean([episode_speed(task, ep) for ep in episodes]))
     if np.isfinite(leg):
         cls = {"class": gait.speed_class(speed, leg), "speed_m_s": speed, "leg_length_m": leg,
                "dimensionless_speed": gait.dimensionless_speed(speed, leg)}
     else:  # a reference without hip, knee and ankle keypoints: no leg length, the free-speed bands
         cls = {"class": "free", "speed_m_s": speed, "leg_length_m": leg, "dimensionless_speed": float("nan")}
-    strike_phase = reference_heel_strike_phase(task.reference)
+    strike_phase = reference_heel_strike_phase(gait_reference(task))
     per = [episode_metrics(task, ep, cls["class"], strike_phase) for ep in episodes]
     result = {"episodes": len(per), "reference": reference_summary(task), "paper": dict(PAPER),
               "schwartz2008_class": cls, "phase_fallback_episodes": int(sum(p["phase_fallback"] for p in per)),
@@ -218,10 +233,11 @@ def write_figures(task, episodes, out_dir: Path) -> list[str]:
     strikes, _ = _cycles(task, ep)
     angles, ref = np.degrees(_stack(ep, "angles")), np.degrees(_stack(ep, "ref_angles"))
     phase = np.array([r["phase"] for r in ep])
-    strike_phase = reference_heel_strike_phase(task.reference)
+    cycle = gait_reference(task)
+    strike_phase = reference_heel_strike_phase(cycle)
     files = []
     # b: eight joint angles against the reference (up to three cycles)
-    t_end = strikes[0] + 3 * task.reference.duration if len(strikes) else 3 * task.reference.duration
+    t_end = strikes[0] + 3 * cycle.duration if len(strikes) else 3 * cycle.duration
     show = t <= t_end
     fig, axes = plt.subplots(2, 4, figsize=(13, 5), sharex=True)
     for ax, (i, name) in zip(axes.ravel(), enumerate(EVAL_ANGLES)):
