@@ -1,7 +1,7 @@
 """Learning curves of a run from its CSV logs: episode length and return, success, why episodes end, reward terms.
 
     python -m bench.run_curves RUN_DIR [--out PNG]
-    python -m bench.run_curves RUN_DIR RUN_DIR ... --labels A,B,... [--out PNG]   (runs side by side)
+    python -m bench.run_curves RUN_DIR RUN_DIR ... --labels A,B,... [--since-first] [--out PNG]   (runs side by side)
 
 Reads ``RUN_DIR/logs/train/scalars/`` (TorchRL's CSV logger, ``logger=csv``: one ``step,value``
 file per scalar; ``episode_end/<reason>`` are the shares of the last 20 episodes that ended each
@@ -67,8 +67,9 @@ COMPARED = (("episode_length", "episode length (steps)"), ("episode_return", "ep
             ("episode_success", "success (last 20)"), ("reward_terms/effort", "effort term per step"))
 
 
-def plot_compare(runs: dict[str, dict], out: Path) -> Path:
-    """One panel per :data:`COMPARED` scalar, one line per run (``label -> scalars``)."""
+def plot_compare(runs: dict[str, dict], out: Path, since_first: bool = False) -> Path:
+    """One panel per :data:`COMPARED` scalar, one line per run (``label -> scalars``); ``since_first``: each
+    run's frames counted from its own first logged row (runs continued from different checkpoints)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -79,11 +80,12 @@ def plot_compare(runs: dict[str, dict], out: Path) -> Path:
         for run, scalars in runs.items():
             rows = scalars.get(name)
             if rows:
-                a.plot([r[0] for r in rows], [r[1] for r in rows], label=run, lw=1)
+                x0 = _first(scalars) if since_first else 0.0
+                a.plot([r[0] - x0 for r in rows], [r[1] for r in rows], label=run, lw=1)
         a.set_ylabel(label)
     ax[0, 0].legend(fontsize=7)
     for a in ax[1]:
-        a.set_xlabel("frames")
+        a.set_xlabel("frames since each run's first log" if since_first else "frames")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
@@ -96,6 +98,10 @@ def _last(scalars: dict) -> dict:
             if rows and (k.startswith("episode_") or k in ("frames", "updates", "stage"))}
 
 
+def _first(scalars: dict) -> float:
+    return min((rows[0][0] for rows in scalars.values() if rows), default=0)
+
+
 def _frames(scalars: dict) -> float:
     return max((rows[-1][0] for rows in scalars.values() if rows), default=0)
 
@@ -106,6 +112,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None,
                    help="figure path (default: RUN_DIR/curves.png; with several runs, the first's compare.png)")
     p.add_argument("--labels", default=None, help="comma-separated legend labels, one per run (default: run names)")
+    p.add_argument("--since-first", action="store_true",
+                   help="with several runs: count each run's frames from its own first logged row (runs continued "
+                        "from different checkpoints start together)")
     args = p.parse_args(argv)
     dirs = args.run_dir
     labels = args.labels.split(",") if args.labels else [d.name for d in dirs]
@@ -124,7 +133,7 @@ def main(argv=None) -> int:
         print(json.dumps({"figure": "run_curves", "path": str(out), "frames": _frames(scalars),
                           "last": _last(scalars)}))
         return 0
-    out = plot_compare(runs, args.out or dirs[0] / "compare.png")
+    out = plot_compare(runs, args.out or dirs[0] / "compare.png", since_first=args.since_first)
     print(json.dumps({"figure": "run_curves", "path": str(out),
                       "runs": {k: {"frames": _frames(v), "last": _last(v)} for k, v in runs.items()}}))
     return 0

@@ -314,3 +314,42 @@ def test_run_curves_overlays_several_runs_with_their_labels(tmp_path, capsys):
     assert (tmp_path / "cmp.png").stat().st_size > 0
     assert run_curves.main(argv + ["--labels", "only-one"]) == 2  # one label per run
     assert "needs 2 distinct" in capsys.readouterr().err
+
+
+def test_run_curves_since_first_starts_each_run_at_its_first_log(tmp_path, monkeypatch):
+    """``--since-first``: a run continued from 194,450 frames and one from 0 start together on the x axis."""
+    from bench import run_curves
+
+    for name, start in (("continued", 195450), ("fresh", 1000)):
+        root = tmp_path / name / "logs" / "train" / "scalars"
+        root.mkdir(parents=True)
+        (root / "episode_length.csv").write_text(f"{start},30.0\n{start + 1000},50.0\n")
+    drawn = {}
+
+    def spy(runs, out, since_first=False):
+        drawn.update(since_first=since_first)
+        return out
+
+    monkeypatch.setattr(run_curves, "plot_compare", spy)
+    argv = [str(tmp_path / "continued"), str(tmp_path / "fresh"), "--out", str(tmp_path / "cmp.png")]
+    assert run_curves.main(argv) == 0 and drawn["since_first"] is False
+    assert run_curves.main(argv + ["--since-first"]) == 0 and drawn["since_first"] is True
+    monkeypatch.undo()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = {}
+    real_subplots = plt.subplots
+
+    def subplots(*a, **k):
+        fig, ax = real_subplots(*a, **k)
+        shown["ax"] = ax
+        return fig, ax
+
+    monkeypatch.setattr(plt, "subplots", subplots)
+    for since_first, starts in ((True, [0.0, 0.0]), (False, [195450.0, 1000.0])):
+        run_curves.plot_compare({n: run_curves.read_scalars(tmp_path / n) for n in ("continued", "fresh")},
+                                tmp_path / "x.png", since_first=since_first)
+        assert [line.get_xdata()[0] for line in shown["ax"][0, 0].get_lines()] == starts
