@@ -168,10 +168,11 @@ def reference_summary(task) -> dict[str, Any]:
     """The reference's own speed and cycle as the task plays it, and the clip's before ``cadence_scale``;
     a still reference (the quiet stance of ``stand``) has speed 0 and no cycle (NaN), and says so in ``kind``;
     a gait initiation reports its clip's, and how long it takes to walk into it (``initiation_s``)."""
-    if task.reference.provenance.get("kind") == "gait initiation":
-        return dict(reference_summary_of(task.clip), kind="gait initiation",
-                    initiation_s=float(task.reference.provenance["seconds"]))
-    return reference_summary_of(task.reference)
+    ref = gait_reference(task)
+    summary = reference_summary_of(ref)
+    if ref is not task.reference:
+        summary.update(kind="gait initiation", initiation_s=float(task.reference.provenance["seconds"]))
+    return summary
 
 
 def reference_summary_of(ref) -> dict[str, Any]:

@@ -93,7 +93,7 @@ class Walk(SMSTask):
             self._upright_bodies = [self._pelvis]
         self._t = 0.0
         self._stance = None  # the quiet standing pose as a still reference (after compiling)
-        self._initiation = None  # (its constraints, the stance walking into the clip) with gait_initiation
+        self._initiation = None  # the stance walking into the clip (gait_initiation; built on first use)
         self._frame_memo = None  # (t, frame): the reference observable's next frame is after_step's frame
         self._views = None  # _Views of the physics in use (index arrays into its MjData)
         self.current_frame = self._reference.frame(0.0)
@@ -116,6 +116,7 @@ class Walk(SMSTask):
                 now.clear()
                 now.update(then)
             raise
+        self._initiation = None  # (its constraints may have changed)
 
     def _check_stage(self) -> None:
         c = self.constraints
@@ -172,11 +173,11 @@ class Walk(SMSTask):
         if stance:
             return self._stance
         if initiation:
-            key = (self.constraints["initiation_time"], self.constraints["initiation_phase"], id(self._stance))
-            if self._initiation is None or self._initiation[0] != key:
-                ref = gait_initiation(self._stance, self._reference, start_phase=key[1], seconds=key[0])
-                self._initiation = (key, self._kinematic_keypoints(ref))
-            return self._initiation[1]
+            if self._initiation is None:  # (reset by apply_stage and after_compile)
+                ref = gait_initiation(self._stance, self._reference, start_phase=self.constraints["initiation_phase"],
+                                      seconds=self.constraints["initiation_time"])
+                self._initiation = self._kinematic_keypoints(ref)
+            return self._initiation
         return self._reference
 
     @property
@@ -336,6 +337,11 @@ class Walk(SMSTask):
             hi = np.minimum(self._orig_range[:, 1], q0 + r)
             b.range = np.stack([np.minimum(lo, q0), np.maximum(hi, q0)], axis=1)
 
+    def _root_pose(self, pelvis_pos: np.ndarray, pelvis_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The root body's world position and quaternion when the pelvis is at ``pelvis_pos``, ``pelvis_quat``."""
+        r_pel = mj_quat_to_mat(pelvis_quat)
+        return pelvis_pos + r_pel @ self._root_in_pelvis_pos, mat_to_quat(r_pel @ self._root_in_pelvis_rot)
+
     def _kinematic_keypoints(self, ref: Reference) -> Reference:
         """``ref`` with the task's keypoints where this body puts them in each frame's pose (forward kinematics
         on a private ``MjData``): a blend of joint angles (a gait initiation) does not move the keypoints on
@@ -349,9 +355,9 @@ class Walk(SMSTask):
             d.qpos[:] = m.qpos0
             d.qpos[self._fk_qpos] = ref.qpos[n, self._all_ref_idx]
             if self._fk_free is not None:
-                r_pel = mj_quat_to_mat(ref.root_quat[n])
-                d.qpos[self._fk_free:self._fk_free + 3] = ref.root_pos[n] + r_pel @ self._root_in_pelvis_pos
-                d.qpos[self._fk_free + 3:self._fk_free + 7] = mat_to_quat(r_pel @ self._root_in_pelvis_rot)
+                p_root, q_root = self._root_pose(ref.root_pos[n], ref.root_quat[n])
+                d.qpos[self._fk_free:self._fk_free + 3] = p_root
+                d.qpos[self._fk_free + 3:self._fk_free + 7] = q_root
             mujoco.mj_kinematics(m, d)
             kp[n, self._kp_index] = d.site_xpos[self._fk_sites]
         return dataclasses.replace(ref, keypoints=kp, provenance=dict(ref.provenance, keypoints="kinematics"))
@@ -386,11 +392,9 @@ class Walk(SMSTask):
         b.qpos = f.qpos[self._all_ref_idx]
         speed = self.constraints["playback"] if velocities else 0.0
         b.qvel = f.qvel[self._all_ref_idx] * speed
-        r_pel = mj_quat_to_mat(f.root_quat)
-        r_root = r_pel @ self._root_in_pelvis_rot
-        p_root = f.root_pos + r_pel @ self._root_in_pelvis_pos
         if walker.is_free:
-            walker.set_pose(physics, position=p_root, quaternion=mat_to_quat(r_root))
+            p_root, q_root = self._root_pose(f.root_pos, f.root_quat)
+            walker.set_pose(physics, position=p_root, quaternion=q_root)
             walker.set_velocity(physics, velocity=f.root_vel * speed, angular_velocity=f.root_angvel * speed)
         physics.data.act[:] = 0.0
         physics.forward()
