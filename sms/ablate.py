@@ -94,9 +94,9 @@ def _k_of(run_dir: Path) -> int | None:
     ck = latest_checkpoint(run_dir)
     if ck is None:
         return None
-    import torch
+    from sms.training.checkpoint import read_state
 
-    gi = torch.load(ck / "state.pt", weights_only=False, map_location="cpu").get("grouping")
+    gi = read_state(ck).get("grouping")
     return None if gi is None else int(gi.max()) + 1
 
 

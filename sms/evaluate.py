@@ -103,6 +103,7 @@ def load_trained(run_dir: Path, stage: int | None = None):
     from sms.config import to_typed
     from sms.curricula import Curriculum
     from sms.training import latest_checkpoint, make_agent, make_environment, make_grouping, make_visual_encoder
+    from sms.training.checkpoint import read_state
 
     cfg_path = run_dir / "config.yaml"
     if not cfg_path.is_file():
@@ -111,7 +112,7 @@ def load_trained(run_dir: Path, stage: int | None = None):
     ck = latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
-    state = torch.load(ck / "state.pt", weights_only=False, map_location="cpu")
+    state = read_state(ck)
     curriculum = Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
     number = stage or state["stage"]
     try:

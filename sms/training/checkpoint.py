@@ -24,6 +24,7 @@ import hashlib
 import json
 import logging
 import os
+import pickle
 import random
 import shutil
 from pathlib import Path
@@ -40,8 +41,15 @@ MANIFEST = "manifest.json"
 
 
 def rng_state() -> dict[str, Any]:
-    """The global RNG states (torch, numpy, python; CUDA's when it is in use), for :func:`set_rng_state`."""
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    """The global RNG states (torch, numpy, python; CUDA's when it is in use), for :func:`set_rng_state`.
+
+    Only tensors, numbers and strings: numpy's state is stored as its parts (the key array as a tensor), so
+    that a checkpoint loads with ``torch.load(weights_only=True)`` (no numpy object is unpickled)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": {"kind": str(kind), "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+                       "pos": int(pos), "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+             "python": random.getstate()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -49,8 +57,10 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    random.setstate(tuple(tuple(x) if isinstance(x, list) else x for x in state["python"]))
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
@@ -129,9 +139,22 @@ def write_checkpoint(run_dir: Path, frames: int, state: dict[str, Any], buffer=N
     return final
 
 
+def load_tensors(path: Path) -> Any:
+    """``torch.load`` of ``path`` on the CPU without executing code from the file (``weights_only=True``:
+    tensors, containers, numbers and strings only).  A file that needs anything else (a pickled object:
+    possibly a payload, or a checkpoint an sms before the safe format wrote) is one ``ValueError``."""
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as e:
+        found = next((line.split("GLOBAL", 1)[1].split()[0] for line in str(e).splitlines() if "GLOBAL" in line), "")
+        raise ValueError(f"{path} is refused: it holds pickled objects{f' ({found})' if found else ''}, and sms "
+                         f"loads only tensors, numbers and strings (weights_only); a checkpoint written by an "
+                         f"older sms must be re-saved by that version") from None
+
+
 def read_state(ck: Path) -> dict[str, Any]:
-    """The ``state.pt`` of checkpoint ``ck`` (on the CPU)."""
-    return torch.load(ck / "state.pt", weights_only=False, map_location="cpu")
+    """The ``state.pt`` of checkpoint ``ck`` (on the CPU; :func:`load_tensors`: no code runs from the file)."""
+    return load_tensors(ck / "state.pt")
 
 
 def _sha256(path: Path) -> str:

@@ -70,6 +70,49 @@ class TrainingInterrupted(Exception):
         super().__init__(f"{signal.Signals(signum).name}: checkpoint written to {checkpoint}")
 
 
+def source_commit() -> str | None:
+    """The git commit of the sms source tree that runs (``+dirty`` with uncommitted changes), None outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def hardware() -> str:
+    """This machine in words: CPU model, cores, and the GPU when torch sees one."""
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    gpu = f", {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
+    return f"{model}, {os.cpu_count()} cores{gpu}"
+
+
+def record_invocation(run_dir: Path, frames: int) -> None:
+    """Append this process's command line, commit, hardware and starting frame count to
+    ``<run_dir>/invocations.jsonl``: how the run was made, for :mod:`sms.zoo`'s manifest."""
+    import sys
+
+    entry = {"argv": ["python", "-m", "sms.train", *sys.argv[1:]], "commit": source_commit(),
+             "hardware": hardware(), "frames_at_start": int(frames),
+             "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    with open(Path(run_dir) / "invocations.jsonl", "a") as f:
+        f.write(json.dumps(entry) + "\n")
+
+
 # ------------------------------------------------------------------ trainer
 @dataclasses.dataclass
 class _StageProgress:
@@ -133,7 +176,11 @@ class Trainer:
         self.relabel = RewardRelabel(self._weights(first), kernel=self.reward_kernel, params=self._constraints(first))
         self.buffer = make_replay_buffer(cfg, self.run_dir / "replay", self.relabel, generator=self.sampler_rng)
         self.logger = make_logger(cfg, self.run_dir)
+        # what this run has cost so far (its checkpoint's, then this process's clocks on top)
+        self.cost = {"wall_s": 0.0, "cpu_s": 0.0}
+        self._clock0 = (time.perf_counter(), time.process_time())
         self._restore(stage)
+        record_invocation(self.run_dir, self.frames)
 
     # ------------------------------------------------------------ helpers
     def _weights(self, stage: Stage) -> dict[str, float]:
@@ -185,6 +232,7 @@ class Trainer:
             "fault_counts": dict(self.fault_counts),
             "history": self.history,
             "grouping": self.grouping.group_index,
+            "cost": self.cost_now(),
         }
         buffer = self.buffer if self.cfg.checkpoint.save_buffer and len(self.buffer) else None
         return write_checkpoint(self.run_dir, self.frames, state, buffer, keep=self.cfg.checkpoint.keep)
@@ -233,6 +281,8 @@ class Trainer:
             self.fault_counts.update(state["fault_counts"])
             self.history = list(state["history"])
             self._stage_stats = state.get("stage_stats")
+            self.cost = {k: float(v) for k, v in state.get("cost", self.cost).items()}
+            self._clock0 = (time.perf_counter(), time.process_time())
             if buffered:
                 load_buffer(self.buffer, path / "buffer")
             set_rng_state(state["rng"])
@@ -240,6 +290,13 @@ class Trainer:
                 self.sampler_rng.set_state(state["sampler_rng"])
         except Exception as e:  # noqa: BLE001 - a damaged buffer or state raises anything
             raise unusable(e) from None
+
+    def cost_now(self) -> dict[str, float]:
+        """Wall-clock and CPU seconds (this process's, every thread) the run has spent so far, over all its
+        invocations: what a checkpoint records and a zoo manifest reports."""
+        wall0, cpu0 = self._clock0
+        return {"wall_s": self.cost["wall_s"] + time.perf_counter() - wall0,
+                "cpu_s": self.cost["cpu_s"] + time.process_time() - cpu0}
 
     # ------------------------------------------------------------ signals
     def _on_signal(self, signum, frame) -> None:
