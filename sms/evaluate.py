@@ -1,10 +1,11 @@
-"""Evaluate a policy: ``python -m sms.evaluate RUN_DIR [episodes=20] [stage=N] [out=DIR] [video=PATH|none]``.
+"""Evaluate a policy: ``python -m sms.evaluate RUN_DIR|zoo=TASK/NAME [episodes=20] [stage=N] [out=DIR] [video=PATH|none]``.
 
 Two policies, the same options (``python -m sms.evaluate --help`` lists them, :data:`USAGE`):
 
 * ``policy=trained`` (the default): the latest checkpoint of a run directory (``RUN_DIR`` or
-  ``run_dir=DIR``), its deterministic policy (the mode of each head) for ``episodes`` episodes of
-  its task at the given curriculum stage (default: the checkpoint's);
+  ``run_dir=DIR``), or a trained policy that ships with sms (``zoo=<task>/<name>``, :mod:`sms.zoo`), its
+  deterministic policy (the mode of each head) for ``episodes`` episodes of its task at the given
+  curriculum stage (default: the checkpoint's or the entry's);
 * ``policy=reference`` with ``+task=NAME``: a kinematic replay of the task's motion reference
   (:mod:`sms.evaluation.replay`), optionally built with ``+task.options.NAME=VALUE`` (e.g. walk's
   ``cadence_scale``);
@@ -101,8 +102,7 @@ def load_trained(run_dir: Path, stage: int | None = None):
     from omegaconf import OmegaConf
 
     from sms.config import to_typed
-    from sms.curricula import Curriculum
-    from sms.training import latest_checkpoint, make_agent, make_environment, make_grouping, make_visual_encoder
+    from sms.training import latest_checkpoint
     from sms.training.checkpoint import read_state
 
     cfg_path = run_dir / "config.yaml"
@@ -112,9 +112,34 @@ def load_trained(run_dir: Path, stage: int | None = None):
     ck = latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
-    state = read_state(ck)
+    try:
+        state = read_state(ck)
+    except ValueError as e:
+        cli_error(str(e))
+    return build_policy(cfg, state["loss"], stage or state["stage"], state["stage_frames"], f"checkpoint {ck}")
+
+
+def load_entry(name: str, stage: int | None = None):
+    """(trainer config, agent, env) of zoo entry ``name`` (``<task>/<name>``): its config, its weights (their
+    sha256 checked), at ``stage`` (default: the stage it was trained on)."""
+    from sms import zoo
+
+    try:
+        entry = zoo.resolve(name)
+        weights, m = entry.weights(), entry.manifest
+        cfg = entry.typed_config()
+    except ValueError as e:
+        cli_error(str(e))
+    return build_policy(cfg, weights["loss"], stage or m["stage"], m["stage_frames"], f"zoo entry {entry.name}")
+
+
+def build_policy(cfg, loss_state: dict, number: int, stage_frames: int, source: str):
+    """(config, agent, env): the env of stage ``number`` of ``cfg``'s curriculum (seed ``cfg.seed + 10000``) and
+    the agent of ``cfg`` with ``loss_state`` loaded, its refinement amplitude at ``stage_frames`` of the stage."""
+    from sms.curricula import Curriculum
+    from sms.training import make_agent, make_environment, make_grouping, make_visual_encoder
+
     curriculum = Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
-    number = stage or state["stage"]
     try:
         st = curriculum.stage(number)
     except ValueError as e:
@@ -125,21 +150,23 @@ def load_trained(run_dir: Path, stage: int | None = None):
     grouping = make_grouping(cfg, list(walker.muscle_names), list(walker.muscle_regions))
     agent = make_agent(cfg, env, grouping)
     try:
-        agent.loss.load_state_dict(state["loss"])
+        agent.loss.load_state_dict(loss_state)
     except RuntimeError as e:
-        cli_error(f"checkpoint {ck} does not fit the model of {cfg_path} ({str(e).strip().splitlines()[0]})")
-    agent.set_refinement_amplitude(st.refinement(state["stage_frames"]))
+        cli_error(f"{source} does not fit the model of its config ({str(e).strip().splitlines()[0]})")
+    agent.set_refinement_amplitude(st.refinement(stage_frames))
     return cfg, agent, env
 
 
-_KEYS = ("run_dir", "episodes", "stage", "video", "task", "policy", "out", "threads", "body")
+_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body")
 #: the video formats ``write_video`` writes (MP4 through OpenCV, GIF through imageio)
 VIDEO_SUFFIXES = (".mp4", ".gif")
-USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR  [episodes=20] [stage=N] [out=DIR] [video=PATH|none] [threads=1]
+USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  [episodes=20] [stage=N] [out=DIR]
+                              [video=PATH|none] [threads=1]
        python -m sms.evaluate +task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
                               [video=PATH|none] [threads=1] [+task.options.NAME=VALUE ...]
 
   run_dir   a training run directory: its latest checkpoint is evaluated (policy=trained, the default)
+  zoo       a trained policy that ships with sms (python -m sms.zoo list), e.g. walk/stand (policy=trained)
   task      the task (policy=reference: the task whose motion reference is replayed; with a run: must be its task)
   policy    trained (a run's checkpoint), reference (a kinematic replay of the task's motion reference), or
             the baselines zero (every excitation 0) and random (every excitation uniform in [0, 1])
@@ -147,8 +174,8 @@ USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR  [episodes=20] [s
   episodes  number of episodes (default 20)
   stage     curriculum stage of the evaluated env (default: the checkpoint's stage; reference: the first stage
             in which the clip plays at real time, from a random phase; zero, random: 1)
-  out       where metrics.json, the figures and the video go (default: the run directory; reference:
-            runs/<task>/reference)
+  out       where metrics.json, the figures and the video go (default: the run directory; zoo:
+            runs/<task>/zoo-<name>; reference: runs/<task>/reference)
   video     the video of the first episodes: a path ending in .mp4 or .gif (default OUT/episode.mp4), or none
   threads   torch threads of this process (default 1)
   +task.options.NAME=VALUE  a task option of the replayed task (policy=reference only; YAML values)"""
@@ -174,6 +201,7 @@ class Request:
     video: Path | None  # None: no video
     threads: int
     options: dict[str, str]
+    zoo: str | None = None  # a zoo entry (<task>/<name>) instead of run_dir
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -208,13 +236,13 @@ def video_path(value: str | None, out: Path) -> Path | None:
     return path
 
 
-def _run_task(run_dir: Path) -> tuple[str, str, list]:
-    """(task name, body name, curriculum stages) of a run directory's ``config.yaml``; one line and exit 2
-    if unreadable."""
+def _run_task(run_dir: Path, config: str = "config.yaml") -> tuple[str, str, list]:
+    """(task name, body name, curriculum stages) of a run directory's (or zoo entry's) ``config.yaml``; one line
+    and exit 2 if unreadable."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    cfg_path = run_dir / "config.yaml"
+    cfg_path = run_dir / config
     if not cfg_path.is_file():
         cli_error(f"{run_dir} is not a run directory (no config.yaml)")
     try:
@@ -258,8 +286,9 @@ def parse(argv: list[str]) -> Request:
         what = "a task with a motion reference, e.g. walk" if policy == "reference" else "the task to run it on"
         if task is None:
             cli_error(f"policy={policy} needs +task=<name> ({what})")
-        if "run_dir" in args:
-            cli_error(f"policy={policy} evaluates no trained policy: run_dir names a trained run (drop one of them)")
+        for key in ("run_dir", "zoo"):
+            if key in args:
+                cli_error(f"policy={policy} evaluates no trained policy: {key} names a trained one (drop one of them)")
         if options and policy != "reference":
             cli_error(f"task.options.* apply to policy=reference only, not policy={policy}")
         from sms.envs.tasks import task_names
@@ -267,24 +296,38 @@ def parse(argv: list[str]) -> Request:
         if task not in task_names():
             cli_error(f"unknown task {task!r}; valid choices: {', '.join(task_names())}")
         curriculum = load_curriculum(task)
-        run_dir, out = None, Path(args.get("out") or Path("runs") / task / policy)
+        run_dir, zoo_name, out = None, None, Path(args.get("out") or Path("runs") / task / policy)
     else:
         if options:
             cli_error("task.options.* apply to policy=reference only (a trained run keeps its own task options)")
-        if "run_dir" not in args:
-            cli_error("run_dir=<path> is required (or +task=<name> policy=reference)")
-        run_dir = Path(args["run_dir"])
-        trained_task, trained_body, stages = _run_task(run_dir)
+        if "run_dir" in args and "zoo" in args:
+            cli_error("give run_dir or zoo, not both")
+        if "run_dir" not in args and "zoo" not in args:
+            cli_error("run_dir=<path> or zoo=<task>/<name> is required (or +task=<name> policy=reference)")
+        if "zoo" in args:
+            from sms import zoo
+
+            try:
+                entry = zoo.resolve(args["zoo"])
+            except ValueError as e:
+                cli_error(str(e))
+            run_dir, zoo_name = None, entry.name
+            trained_task, trained_body, stages = _run_task(entry.path, config=zoo.CONFIG)
+        else:
+            run_dir, zoo_name = Path(args["run_dir"]), None
+            trained_task, trained_body, stages = _run_task(run_dir)
+        where = run_dir if run_dir is not None else f"zoo entry {zoo_name}"
         if task is not None and task != trained_task:
-            cli_error(f"task={task} but {run_dir} was trained on {trained_task!r} (drop task=, or give its run)")
+            cli_error(f"task={task} but {where} was trained on {trained_task!r} (drop task=, or give its run)")
         if body is not None and body != trained_body:
-            cli_error(f"body={body} but {run_dir} was trained on {trained_body!r} (drop body=, or give its run)")
+            cli_error(f"body={body} but {where} was trained on {trained_body!r} (drop body=, or give its run)")
         task = trained_task
         try:
             curriculum = Curriculum.from_dict(dict(task=task, stages=stages))
         except ValueError as e:
-            cli_error(f"{run_dir / 'config.yaml'}: {e}")
-        out = Path(args.get("out") or run_dir)
+            cli_error(f"{where}: config.yaml: {e}")
+        default_out = run_dir if run_dir is not None else Path("runs") / task / f"zoo-{zoo_name.split('/', 1)[1]}"
+        out = Path(args.get("out") or default_out)
     if stage is not None:
         try:
             curriculum.stage(stage)
@@ -292,7 +335,8 @@ def parse(argv: list[str]) -> Request:
             cli_error(str(e))
     if out.exists() and not out.is_dir():
         cli_error(f"out={out} is not a directory")
-    return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options)
+    return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options,
+                   zoo=zoo_name if policy == "trained" else None)
 
 
 def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[str, Any]:
@@ -319,10 +363,16 @@ def run_trained(req: Request) -> dict[str, Any]:
     video into ``req.out``."""
     from sms.evaluation import evaluator_for
 
-    _, agent, env = load_trained(req.run_dir, req.stage)
+    if req.zoo is not None:
+        _, agent, env = load_entry(req.zoo, req.stage)
+        title = f"zoo {req.zoo}"
+    else:
+        _, agent, env = load_trained(req.run_dir, req.stage)
+        title = req.run_dir.name
     has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
-    return _report(agent.actor, env, req, f"{req.run_dir.name}: {req.episodes} deterministic episodes",
-                   render_episodes=1 if has_report else 3)
+    result = _report(agent.actor, env, req, f"{title}: {req.episodes} deterministic episodes",
+                     render_episodes=1 if has_report else 3)
+    return {"zoo": req.zoo, **result} if req.zoo is not None else result
 
 
 def run_baseline(req: Request) -> dict[str, Any]:

@@ -17,6 +17,9 @@ device: cpu          # the learner's device (cpu, cuda, cuda:N): networks, updat
 threads: 1           # the learner's torch threads (1: fastest for these networks, and no spinning against other load; bench/threads.py)
 name: default        # experiment name: the run directory is runs/<task>/<name>
 run_dir: ${hydra:runtime.output_dir}  # where config, logs, checkpoints and replay buffer go
+init_from: null      # zoo:<task>/<name> (python -m sms.zoo list): a new run starts from that entry's networks and
+                     # temperatures with an empty buffer, and records it as its parent (a run directory that has a
+                     # checkpoint continues that instead); the entry's task and body must be this run's
 
 env:
   num_envs: 1        # environments per collector (a ParallelEnv above 1; composer backend)

@@ -198,9 +198,14 @@ class Trainer:
             raise ValueError(f"no usable checkpoint in {self.run_dir / 'checkpoints'}: "
                              f"{len(checkpoint_dirs(self.run_dir))} partial or corrupted (move them away to start afresh)")
         if ck is None:
-            if stage is not None and stage > 1:
+            if self.cfg.init_from is not None:
+                self._init_from(self.cfg.init_from)
+            elif stage is not None and stage > 1:
                 log.warning("no checkpoint in %s: starting stage %d from scratch", self.run_dir, stage)
             return
+        if self.cfg.init_from is not None:
+            log.info("init_from=%s ignored: %s has a checkpoint, which is continued", self.cfg.init_from,
+                     self.run_dir)
         self.load_checkpoint(ck)
         if stage is None:
             # Resume: skip the stages that are done, continue the interrupted one.
@@ -208,6 +213,25 @@ class Trainer:
         elif stage != self.stage_no:
             self.stage_frames = 0
         log.info("continuing from %s (frames=%d, stage=%d)", ck, self.frames, self.stage_no)
+
+    def _init_from(self, name: str) -> None:
+        """Start from zoo entry ``name``'s networks and temperatures (fresh optimisers, an empty buffer, the
+        counters at 0) and record it as this run's parent (``<run_dir>/parent.json``, :func:`sms.zoo.lineage_of`)."""
+        from sms import zoo
+
+        entry, weights = zoo.init_from_entry(name, self.cfg)
+        if weights["grouping"].reshape(-1).tolist() != self.grouping.group_index.reshape(-1).tolist():
+            raise ValueError(f"init_from={name}: the entry's muscle grouping differs from this run's "
+                             f"(grouping={self.cfg.grouping.name}); use the entry's grouping")
+        try:
+            self.agent.loss.load_state_dict(weights["loss"])
+        except RuntimeError as e:
+            first = str(e).strip().splitlines()[0]
+            raise ValueError(f"init_from={name} does not fit this run's networks ({first[:160]}): use the entry's "
+                             f"model sizes (its config.yaml)") from None
+        (self.run_dir / "parent.json").write_text(json.dumps(zoo.lineage_of(entry), indent=1) + "\n")
+        log.info("starting from zoo entry %s (%d frames, %.2f CPU h)", entry.name, entry.manifest["frames"],
+                 entry.manifest["cpu_s"] / 3600)
 
     def save_checkpoint(self, stats: EpisodeStats | None = None, episodes: int = 0) -> Path:
         """Write ``checkpoints/ckpt-<frames>`` atomically (:func:`~sms.training.checkpoint.write_checkpoint`).

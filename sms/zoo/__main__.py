@@ -1,0 +1,199 @@
+"""``python -m sms.zoo list`` | ``python -m sms.zoo publish RUN_DIR --name NAME [--episodes 10] [--replace --why TEXT]
+[--video PATH] [--description TEXT]``
+
+``list`` prints the table of the zoo's entries (:func:`sms.zoo.format_table`).  ``publish`` evaluates the latest
+checkpoint of a training run (deterministic, ``--episodes`` episodes, the run's seed, at the checkpoint's stage,
+as ``python -m sms.evaluate RUN_DIR`` does), then writes ``sms/zoo/<task>/<NAME>/`` (weights, config, manifest;
+:mod:`sms.zoo`) into a temporary folder renamed into place.  It refuses, with one line and exit code 2 and nothing
+written, a run whose config does not resolve, a checkpoint that does not load, an evaluation that fails or gives
+a non-finite return, a bad name, and a name that exists (unless ``--replace``, which keeps the old entry's
+evaluation in the new manifest's ``history`` with ``--why``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sms.registry import cli_error
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _typed_config(run_dir: Path):
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from sms.config import to_typed, validate
+    from sms.curricula import Curriculum
+
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        cli_error(f"{run_dir} is not a run directory (no config.yaml)")
+    try:
+        raw = OmegaConf.load(path)
+        cfg = to_typed(raw)
+        validate(cfg)
+        Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
+    except (OmegaConfBaseException, ValueError, TypeError, AttributeError) as e:
+        cli_error(f"{path} does not resolve to a training config ({' '.join(str(e).split())[:200]})")
+    return raw, cfg
+
+
+def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False, why: str | None = None,
+            video: Path | None = None, description: str = "", root: Path | None = None) -> Path:
+    """Evaluate ``run_dir``'s latest checkpoint and write the zoo entry ``<task>/<name>`` under ``root``
+    (default: the package's zoo); returns its folder.  Bad input: one line and exit 2, nothing written."""
+    import torch
+
+    from sms import zoo
+    from sms.evaluate import build_policy, evaluate
+    from sms.training import latest_checkpoint
+    from sms.training.checkpoint import read_state
+
+    root = Path(root or zoo.ZOO_DIR)
+    run_dir = Path(run_dir)
+    if not zoo.NAME_RE.match(name):
+        cli_error(f"--name {name!r} must be lower-case letters, digits, '_', '-' or '.' (e.g. stand_cpu)")
+    if episodes < 1:
+        cli_error("--episodes must be at least 1")
+    raw, cfg = _typed_config(run_dir)
+    task = cfg.task.name
+    target = root / task / name
+    if target.exists() and not replace:
+        cli_error(f"zoo entry {task}/{name} exists; choose another --name or pass --replace --why '...'")
+    if replace and target.exists() and not why:
+        cli_error("--replace needs --why '...': the reason is kept in the manifest's history")
+    ck = latest_checkpoint(run_dir)
+    if ck is None:
+        cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
+    try:
+        state = read_state(ck)
+        kept = zoo.policy_state(state)
+    except (ValueError, KeyError) as e:
+        cli_error(f"checkpoint {ck} is unusable ({e})")
+    stage_no, stage_frames = int(state["stage"]), int(state["stage_frames"])
+    torch.manual_seed(cfg.seed)
+    _, agent, env = build_policy(cfg, kept["loss"], stage_no, stage_frames, f"checkpoint {ck}")
+    traces: list = []
+    frames: list | None = [] if video is not None else None
+    try:
+        result = evaluate(agent.actor, env, episodes=episodes, frames=frames, render_episodes=1, traces=traces)
+    except Exception as e:  # noqa: BLE001 - a policy or env that fails to run is a refusal, not a traceback
+        env.close()
+        cli_error(f"the evaluation of {ck} failed ({type(e).__name__}: {' '.join(str(e).split())[:200]})")
+    stage_name = env.task.stage_name if hasattr(env.task, "stage_name") else None
+    dt = env.task.control_timestep
+    env.close()
+    returns = [float(t["return"]) for t in traces]
+    if not all(math.isfinite(r) for r in returns):
+        cli_error(f"the evaluation of {ck} gave a non-finite return ({returns}): not published")
+    curriculum_stage = next((s for i, s in enumerate(cfg.curriculum.stages, 1) if i == stage_no), {})
+    invocations = _read_jsonl(run_dir / "invocations.jsonl")
+    parent = json.loads((run_dir / "parent.json").read_text()) if (run_dir / "parent.json").is_file() else None
+    cost = state.get("cost", {"wall_s": float("nan"), "cpu_s": float("nan")})
+    frames_total, cpu_total = int(state["frames"]), float(cost["cpu_s"])
+    lineage = {"entries": [], "frames": frames_total, "cpu_s": cpu_total}
+    if parent is not None:
+        up = parent.get("lineage") or {"entries": [], "frames": parent["frames"], "cpu_s": parent["cpu_s"]}
+        lineage = {"entries": [*up.get("entries", []), parent["entry"]],
+                   "frames": int(up.get("frames", parent["frames"])) + frames_total,
+                   "cpu_s": float(up.get("cpu_s", parent["cpu_s"])) + cpu_total}
+    history: list = []
+    if target.exists():
+        old = json.loads((target / zoo.MANIFEST).read_text())
+        history = [*old.get("history", []), {k: old.get(k) for k in ("published", "commits", "frames",
+                                                                        "weights_sha256", "evaluation")}
+                   | {"replaced_because": why}]
+    evaluation = {"deterministic": True, "episodes": episodes, "seed": cfg.seed + 10_000, "returns": returns,
+                  **{k: result[k] for k in ("return", "success", "length", "reward_terms")},
+                  "task_metrics": result.get("task_metrics", {})}
+    # (the task's figures written by evaluate are left out: the entry keeps numbers)
+    manifest = {
+        "name": f"{task}/{name}", "task": task, "stage": stage_no,
+        "stage_name": (curriculum_stage or {}).get("name", stage_name), "stage_frames": stage_frames,
+        "body": str(cfg.body.name), "seed": cfg.seed,
+        "commits": sorted({i["commit"] for i in invocations if i.get("commit")}),
+        "commands": [" ".join(i["argv"]) for i in invocations],
+        "frames": frames_total, "updates": int(state["updates"]),
+        "wall_s": float(cost["wall_s"]), "cpu_s": cpu_total,
+        "hardware": sorted({i["hardware"] for i in invocations if i.get("hardware")}),
+        "parent": parent, "lineage": lineage, "weights_sha256": None,
+        "evaluation": evaluation, "control_timestep": dt,
+        "published": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "history": history,
+        "description": description, "checkpoint": ck.name,
+    }
+    tmp = root / task / f".tmp-{name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        torch.save(kept, tmp / zoo.WEIGHTS)
+        manifest["weights_sha256"] = zoo.sha256(tmp / zoo.WEIGHTS)
+        from omegaconf import OmegaConf
+
+        (tmp / zoo.CONFIG).write_text(OmegaConf.to_yaml(raw, resolve=True))
+        (tmp / zoo.MANIFEST).write_text(json.dumps(manifest, indent=1, default=float) + "\n")
+        size = sum(f.stat().st_size for f in tmp.iterdir())
+        if size > zoo.MAX_ENTRY_BYTES:
+            cli_error(f"the entry would be {size / 2**20:.1f} MB, over the zoo's {zoo.MAX_ENTRY_BYTES / 2**20:.0f} MB "
+                      f"per entry: not published")
+        if frames:
+            from sms.evaluation.video import write_video
+
+            write_video(Path(video), frames, fps=int(round(1 / dt)))
+        old = root / task / f".old-{name}"
+        if target.exists():
+            target.replace(old)
+        tmp.replace(target)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m sms.zoo", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command")
+    sub.add_parser("list", help="the table of entries")
+    pub = sub.add_parser("publish", help="evaluate a run and add it to the zoo")
+    pub.add_argument("run_dir", type=Path)
+    pub.add_argument("--name", required=True)
+    pub.add_argument("--episodes", type=int, default=10)
+    pub.add_argument("--replace", action="store_true")
+    pub.add_argument("--why", default=None, help="why an existing entry is replaced (kept in its history)")
+    pub.add_argument("--video", type=Path, default=None, help="a video of the first episode (.mp4 or .gif)")
+    pub.add_argument("--description", default="", help="what the policy does, in a line")
+    pub.add_argument("--zoo-dir", type=Path, default=None, help=argparse.SUPPRESS)  # (tests)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("list", "publish", "-h", "--help"):
+        cli_error(f"unknown command {argv[0] if argv else '(none)'!r}; valid choices: list, publish")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:
+        raise SystemExit(2 if e.code else 0) from None
+    if args.command == "list":
+        from sms import zoo
+
+        print(zoo.format_table())
+        return
+    if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
+        cli_error(f"--video must end in .mp4 or .gif, got {str(args.video)!r}")
+    target = publish(args.run_dir, args.name, episodes=args.episodes, replace=args.replace, why=args.why,
+                     video=args.video, description=args.description, root=args.zoo_dir)
+    m = json.loads((target / "manifest.json").read_text())
+    print(json.dumps({"entry": m["name"], "path": str(target), "return": m["evaluation"]["return"],
+                      "length": m["evaluation"]["length"], "success": m["evaluation"]["success"],
+                      "frames": m["frames"], "cpu_s": round(m["cpu_s"], 1)}))
+
+
+if __name__ == "__main__":
+    main()
