@@ -532,6 +532,44 @@ def test_keypoint_frame_pelvis_judges_the_pose_not_the_lag():
     env.close()
 
 
+def test_max_root_error_and_root_position_tie_the_pelvis_to_the_reference_in_the_world():
+    """A body on the reference's pose but 0.6 m behind it: ``root_offset`` is (0.6, 0) in the world; with
+    ``max_root_error`` 0.5 the episode fails by ``lag`` (not by ``tracking``, judged relative to the pelvis), with
+    the default inf it does not; ``root_position`` is exp(-0.36 / root_scale^2) and weighs 0 in every stage that
+    does not weigh it (so older stages keep their returns); bad values are one error."""
+    from sms.envs.tasks import build_composer_env, resolve_stage
+
+    st = resolve_stage("walk", 2)
+    env = build_composer_env("walk", stage=st, body="myolegs", seed=0)
+    env.reset()
+    task, physics = env.task, env.physics
+    assert task.reward_weights["root_position"] == 0.0 and task.constraints["max_root_error"] == float("inf")
+    task.replay_to(physics, task.reference_time)
+    np.testing.assert_allclose(task.reward_inputs(physics)["root_offset"], 0.0, atol=0.01)
+    physics.data.qpos[0] -= 0.6  # the body faces +x: 0.6 m behind
+    physics.forward()
+    x = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in task.reward_inputs(physics).items()}
+    np.testing.assert_allclose(x["root_offset"], [0.6, 0.0], atol=0.01)
+    kernel, p = task.kernel, dict(task.constraints)
+    reasons = kernel.failure_reasons(x, p)
+    assert not reasons["lag"].any() and not reasons["tracking"].any()
+    tight = {**p, "max_root_error": 0.5}
+    assert kernel.failure_reasons(x, tight)["lag"].all() and kernel.failed(x, tight).all()
+    assert not kernel.failure_reasons(x, {**p, "max_root_error": 0.7})["lag"].any()
+    np.testing.assert_allclose(kernel.reward_terms(x, p)["root_position"], np.exp(-0.36 / 0.25), rtol=0.05)
+    np.testing.assert_allclose(kernel.reward_terms(x, {**p, "root_scale": 1.0})["root_position"], np.exp(-0.36),
+                               rtol=0.05)
+    # the weight: 0 unless the stage names it, then the stage's
+    assert float(kernel.reward(x, p, task.reward_weights)) == pytest.approx(
+        float(kernel.reward(x, p, {**task.reward_weights, "root_position": 0.0})))
+    task.apply_stage({"root_position": 2.0}, {"max_root_error": 0.5})
+    assert task.reward_weights["root_position"] == 2.0 and task.constraints["max_root_error"] == 0.5
+    for bad, match in (({"max_root_error": 0.0}, "max_root_error"), ({"root_scale": -1.0}, "root_scale")):
+        with pytest.raises(ValueError, match=match):
+            task.apply_stage({}, bad)
+    env.close()
+
+
 def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
     """Stage 2 (``gait_initiation``): every episode starts in the quiet stance, still, at reference time 0
     (whatever the seed), with the stance's activation and tone; the reference then walks into the clip, its

@@ -166,6 +166,7 @@ class Trainer:
         samples = calibration_samples(probe, cfg.model.encoder.calibration_frames) if _uses_standardize(cfg) else None
         self.agent = make_agent(cfg, probe, self.grouping, input_samples=samples)
         self.reward_terms = list(probe.task.reward_terms)
+        self.default_weights = dict(probe.task.default_weights)  # a term no stage names: 1.0 unless the task says
         # the task's pure reward terms and its constraints before any stage: the relabelling applies the
         # kernel with the current stage's constraints (defaults, task options, then the stage's overrides)
         self.reward_kernel = probe.task.kernel
@@ -184,7 +185,7 @@ class Trainer:
 
     # ------------------------------------------------------------ helpers
     def _weights(self, stage: Stage) -> dict[str, float]:
-        base = dict.fromkeys(self.reward_terms, 1.0)
+        base = {**dict.fromkeys(self.reward_terms, 1.0), **self.default_weights}
         base.update(stage.reward_weights)
         return base
 

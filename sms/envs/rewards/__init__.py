@@ -62,6 +62,9 @@ class RewardKernel:
     """
 
     terms: tuple[str, ...] = ()
+    #: the weight of a term that no stage names (default 1.0): a term added later weighs 0 here, so the stages
+    #: (and the zoo's policies) written before it keep their rewards
+    default_weights: Mapping[str, float] = {}
 
     def inputs(self) -> dict[str, int]:
         raise NotImplementedError

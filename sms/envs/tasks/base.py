@@ -83,6 +83,9 @@ class SMSTask(composer.Task):
 
     #: name -> callable(task, physics) -> float; ordered, defined by subclasses
     reward_terms: Mapping[str, RewardTerm] = {}
+    #: the weight of a term that no stage names (default 1.0 each): a term added to a task later weighs 0 here so
+    #: that the stages written before it, and the zoo's policies trained on them, keep their rewards
+    default_weights: Mapping[str, float] = {}
     #: the task's pure reward terms (None: terms are callables of the physics)
     kernel = None
 
@@ -97,7 +100,7 @@ class SMSTask(composer.Task):
     ):
         self._walker = walker
         self._arena = arena
-        self.reward_weights = dict.fromkeys(self.reward_terms, 1.0)
+        self.reward_weights = {**dict.fromkeys(self.reward_terms, 1.0), **self.default_weights}
         self.constraints: dict[str, float] = dict(self.default_constraints())
         self.switches: dict[str, bool] = dict(self.default_switches())
         self.apply_stage(reward_weights or {}, constraints or {})

@@ -14,10 +14,14 @@ Reward terms (weighted per stage in ``conf/curriculum/walk.yaml``):
 ``keypoints`` exp(-mean squared keypoint distance / keypoint_scale^2),
 ``joint_pose`` exp(-mean squared joint-angle error / joint_scale^2),
 ``root_velocity`` exp(-|v_xy - v_ref_xy|^2 / velocity_scale^2),
+``root_position`` exp(-|p_ref_xy - p_xy|^2 / root_scale^2) of the pelvis in the world (weight 0 unless a
+stage gives it one: it ties a body that steps in place to the reference's progress),
 ``upright`` mean cosine between torso/head up axes and the vertical,
 ``effort`` minus the mean squared muscle activation, ``alive`` 1 per step.
 The episode ends early on a fall (pelvis below ``fall_height``) or when the
-mean keypoint distance exceeds ``max_keypoint_error`` (the stage's tolerance).
+mean keypoint distance exceeds ``max_keypoint_error`` (the stage's tolerance), or (``lag``) when the
+pelvis is more than ``max_root_error`` from the reference pelvis horizontally in the world (default inf:
+never; MuscleMimic ends episodes at 0.5 m, KINESIS at 0.15 m on any body).
 
 Switches (per stage): ``quiet_stance`` makes the reference, and so the start, the
 body's quiet standing pose (the neutral pose facing +x, feet flat on the floor; one
@@ -65,6 +69,7 @@ DEEP_MUSCLES = ("fdl_r", "IO1_r")
 
 class Walk(SMSTask):
     reward_terms = kernel_terms(WalkKernel.terms)  # pure functions of reward_inputs: sms/envs/rewards/walk.py
+    default_weights = WalkKernel.default_weights
 
     def __init__(self, walker, arena, reference: Reference, **kwargs):
         self._sites = add_keypoint_sites(walker.mjcf_model, [k for k in reference.keypoint_names])
@@ -125,6 +130,11 @@ class Walk(SMSTask):
                              f"got {c['keypoint_frame']:g}")
         if not (np.isfinite(c["initiation_time"]) and c["initiation_time"] >= 0):
             raise ValueError(f"constraint initiation_time of task walk must be seconds >= 0, got {c['initiation_time']:g}")
+        if not c["max_root_error"] > 0:  # (inf: off)
+            raise ValueError(f"constraint max_root_error of task walk must be metres > 0 (inf: never), "
+                             f"got {c['max_root_error']:g}")
+        if not (np.isfinite(c["root_scale"]) and c["root_scale"] > 0):
+            raise ValueError(f"constraint root_scale of task walk must be metres > 0, got {c['root_scale']:g}")
         if not 0.0 <= c["initiation_phase"] < 1.0:
             raise ValueError(f"constraint initiation_phase of task walk must be in [0, 1), got {c['initiation_phase']:g}")
         if self.switches.get("quiet_stance") and self.switches.get("gait_initiation"):
@@ -147,6 +157,10 @@ class Walk(SMSTask):
             "joint_scale": 0.5,  # rad: joint-pose reward scale
             "velocity_scale": 0.5,  # m/s: root velocity reward scale
             "max_keypoint_error": 0.30,  # m: mean keypoint distance that ends the episode (stage tolerance)
+            # m: the pelvis' horizontal distance from the reference pelvis, in the world, that ends the episode
+            # (failure 'lag'; inf: never), and the width of the root_position reward exp(-d^2 / root_scale^2)
+            "max_root_error": float("inf"),
+            "root_scale": 0.5,
             "fall_height": 0.55,  # m: pelvis height below which the body has fallen
             "tolerance": 0.10,  # m: mean keypoint distance counted as success
             "playback": 1.0,  # reference time per real time (0: hold the initial pose)
@@ -432,6 +446,7 @@ class Walk(SMSTask):
             "keypoint_mean_local": float(np.mean(np.sqrt(d2_local))),
             "joint_mse": float(np.mean(e**2)) if e.size else 0.0,
             "root_velocity": self.pelvis_velocity(physics)[:2],
+            "root_offset": self.current_frame.root_pos[:2] - views.pelvis_xy(),
             "reference_velocity": self.current_frame.root_vel[:2],
             "upright": self.uprightness(physics),
             "effort": float(np.mean(np.square(act))) if act.size else 0.0,

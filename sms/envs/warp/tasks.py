@@ -241,6 +241,7 @@ class WalkBatch(BatchedTask):
             "keypoint_mean_local": torch.sqrt(d2_local).mean(-1, keepdim=True),
             "joint_mse": joint_mse,
             "root_velocity": self.pelvis_velocity(view)[:, :2],
+            "root_offset": self.reference.root_position_at(self.t)[:, :2] - self._pelvis_xy(view),
             "reference_velocity": self.reference.root_velocity_at(self.t)[:, :2],
             "upright": ups[..., 2].mean(-1, keepdim=True),
             "effort": self.effort(view),
