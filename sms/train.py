@@ -26,7 +26,7 @@ from sms.registry import cli_error
 DEFAULT_OVERRIDES = ["+task=reach", "name=quickstart", "collector.max_seconds=100"]
 
 _GROUPS = ("task", "body", "grouping", "curriculum", "logger", "collector", "model/actor", "model/critic",
-           "model/encoder")
+           "model/encoder", "experiment")
 
 
 #: the longest run directory name of a sweep spelled out in full (see :func:`sweep_subdir`)

@@ -235,3 +235,28 @@ def test_env_backends_are_one_list():
     assert sorted(sms.config.ENV_BACKENDS) == build.ENV_BACKENDS.names() == sorted(torchrl.ENV_BACKENDS)
     with pytest.raises(ValueError, match="unknown env.backend 'nope'; valid choices: composer, warp"):
         build.ENV_BACKENDS.get("nope")
+
+
+# ---------------------------------------------------------------- +experiment=cpu
+@pytest.mark.parametrize("task", ["walk", "bike", "reach"])
+def test_experiment_cpu_sets_the_cpu_sized_learner_and_only_it(task):
+    """``+experiment=cpu`` is the six keys RESULTS.md's walk, bike and manip runs used, on top of any task;
+    everything else stays the task's."""
+    def six(c):
+        return (c.threads, c.optim.utd_ratio, c.optim.batch_size, c.model.actor.trunk_size,
+                list(c.model.critic.hidden_sizes), c.model.encoder.input_transform)
+
+    base, cpu = _typed(f"+task={task}"), _typed(f"+task={task}", "+experiment=cpu")
+    assert six(cpu) == (1, 0.5, 128, 128, [128, 128], "standardize")
+    assert (six(base) == six(cpu)) == (task == "reach")  # (reach's own defaults are this learner)
+    same = ("seed", "body", "task", "collector", "curriculum", "grouping", "checkpoint")
+    assert all(getattr(cpu, k) == getattr(base, k) for k in same)
+    assert (cpu.model.actor.init_excitation, cpu.optim.actor_delay_frames) == (
+        base.model.actor.init_excitation, base.optim.actor_delay_frames)
+
+
+def test_an_unknown_experiment_is_one_line_naming_the_choices():
+    r = subprocess.run([sys.executable, "-m", "sms.train", "+task=walk", "+experiment=gpu_huge"],
+                       capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
+    assert r.returncode == 2 and len(lines) == 1 and "cpu" in lines[0] and "many_worlds" in lines[0], r.stderr

@@ -1,0 +1,18 @@
+# @package _global_
+# The CPU-sized learner: `+experiment=cpu`.  Every walk, bike and manip run in RESULTS.md and every zoo entry
+# of those tasks used these six keys (one core, 31-51 frames/s on walk myolegs): half an update per frame of
+# 128 transitions, 128-unit actor trunk and critic layers (the defaults: 1 update of 256 on 256 units), and
+# inputs standardised by statistics of the first frames (symlog otherwise); reach's own defaults are these.  Walk stage 1 reaches its success
+# threshold with them at 194,450 frames (RESULTS.md "walk"); the published MyoLegs SAC settings (MyoSuite's
+# SAR tutorial: [400, 300] networks, batch 256, lr 1e-3, one update per frame) are not yet compared on a CPU.
+threads: 1
+optim:
+  utd_ratio: 0.5
+  batch_size: 128
+model:
+  actor:
+    trunk_size: 128
+  critic:
+    hidden_sizes: [128, 128]
+  encoder:
+    input_transform: standardize
