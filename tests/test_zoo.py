@@ -275,7 +275,7 @@ def test_init_from_an_entry_starts_from_its_networks_reaches_the_update_step_and
     from tests.test_reliability import _typed
 
     run = tmp_path / "run"
-    keys = zoo.model_differences(cfg.model, _typed([f"+task={m['task']}", f"body={m['body']}"]).model)
+    keys = zoo.model_differences(cfg.model, _typed([f"+task={m['task']}", f"body={m['body']}", "run_dir=null"]).model)
     main([f"+task={m['task']}", f"+stage={m['stage']}", f"body={m['body']}", f"init_from=zoo:{name}",
           f"run_dir={run}", "collector.total_frames=40", *TINY, *keys])
     parent = json.loads((run / "parent.json").read_text())

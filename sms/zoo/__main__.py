@@ -140,7 +140,9 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
         manifest["weights_sha256"] = zoo.sha256(tmp / zoo.WEIGHTS)
         from omegaconf import OmegaConf
 
-        (tmp / zoo.CONFIG).write_text(OmegaConf.to_yaml(raw, resolve=True))
+        stored = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))
+        stored.run_dir = None  # (where it trained on its machine: a run from the entry picks its own)
+        (tmp / zoo.CONFIG).write_text(OmegaConf.to_yaml(stored))
         (tmp / zoo.MANIFEST).write_text(json.dumps(manifest, indent=1, default=float) + "\n")
         size = sum(f.stat().st_size for f in tmp.iterdir())
         if size > zoo.MAX_ENTRY_BYTES:
