@@ -19,7 +19,7 @@ CASES = [("reach", "myoarm_r", 12), ("walk", "myolegs", 12), ("manip", "myoarm_r
 
 
 def _weights(env, stage) -> dict[str, float]:
-    w = dict.fromkeys(env.task.reward_terms, 1.0)
+    w = {**dict.fromkeys(env.task.reward_terms, 1.0), **env.task.default_weights}
     w.update(stage.reward_weights)
     return w
 
@@ -178,3 +178,28 @@ def test_episode_endings_name_the_failure_of_the_last_transition():
         assert plain.endings() == {"time_limit": 0.0, "fault": 0.0, "failure": 1.0}
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_relabel_follows_the_batch_to_its_device(kernel):
+    """A batch sampled from a buffer on another device (here 'meta', standing in for a GPU) is relabelled there:
+    the stage weights, a CPU buffer of the transform that TorchRL does not move, follow the batch's device
+    (before, CPU weights times a device batch raised)."""
+    from sms.envs.rewards.walk import WalkKernel
+
+    k = WalkKernel() if kernel else None
+    relabel = RewardRelabel({n: 1.0 for n in WalkKernel.terms}, kernel=k,
+                            params={"keypoint_scale": 0.15, "joint_scale": 0.5, "velocity_scale": 0.5,
+                                    "root_scale": 0.5, "playback": 1.0, "keypoint_frame": 0.0,
+                                    "fall_height": 0.55, "max_keypoint_error": 0.3, "max_root_error": 1.0})
+    n = 4
+    nxt = {"terminated": torch.zeros(n, 1, dtype=torch.bool), "truncated": torch.zeros(n, 1, dtype=torch.bool),
+           "reward": torch.zeros(n, 1)}
+    if kernel:
+        nxt["reward_inputs"] = {name: torch.rand(n, size) for name, size in WalkKernel().inputs().items()}
+    else:
+        nxt["reward_terms"] = {name: torch.rand(n, 1) for name in WalkKernel.terms}
+    td = TensorDict({"next": nxt}, batch_size=[n]).to("meta")
+    out = relabel(td)
+    assert out["next", "reward"].device.type == "meta" and out["next", "reward"].shape == (n, 1)
+    assert relabel.weights.device.type == "cpu"  # (the transform's own copy stays where it was)

@@ -294,12 +294,13 @@ class RewardRelabel(Transform):
     def _relabel(self, td: TensorDictBase) -> TensorDictBase:
         if self.kernel is None:
             terms = torch.cat([td.get(("next", "reward_terms", n)) for n in self.names], dim=-1)
-            td.set(self.reward_key, (terms * self.weights.to(terms.dtype)).sum(-1, keepdim=True))
+            td.set(self.reward_key, (terms * self.weights.to(terms.device, terms.dtype)).sum(-1, keepdim=True))
             return td
         x = {n: td.get(("next", "reward_inputs", n)).double() for n in self.kernel.inputs()}
         terms = self.kernel.reward_terms(x, self.params)
         stacked = torch.stack([terms[n] for n in self.names], dim=-1)
-        reward = (stacked * self.weights.to(stacked.dtype)).sum(-1, keepdim=True)
+        # (the weights follow the batch: a buffer on a GPU relabels there, and TorchRL moves no transform buffers)
+        reward = (stacked * self.weights.to(stacked.device, stacked.dtype)).sum(-1, keepdim=True)
         terminated = self.kernel.failed(x, self.params).unsqueeze(-1)
         fault_key = ("next", "info", "fault")
         if fault_key in td.keys(True):

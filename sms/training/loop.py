@@ -150,8 +150,10 @@ class Trainer:
         self.fault_counts = dict.fromkeys(FAULTS, 0)
         self._signal: int | None = None  # set by the SIGINT/SIGTERM handler
         self._stage_stats: dict[str, Any] | None = None  # episode window of an interrupted stage
-        # The replay buffer's sampler has its own generator: its state is checkpointed.
-        self.sampler_rng = torch.Generator().manual_seed(cfg.seed)
+        # The replay buffer's sampler has its own generator: its state is checkpointed.  It lives where the
+        # storage does (TorchRL draws the indices on the storage's device: a CPU generator cannot drive a
+        # buffer on a GPU)
+        self.sampler_rng = torch.Generator(device=cfg.replay_buffer.device or "cpu").manual_seed(cfg.seed)
         set_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
