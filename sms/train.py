@@ -9,8 +9,9 @@ With ``-m`` (Hydra's multirun) every combination of comma-separated values is on
 run, in ``multirun/<task>/<name>/<its overrides>`` (see :func:`sweep_subdir`);
 ``python -m sms.ablate multirun/<task>/<name>`` makes the table and plot of it.
 
-Without ``+task`` the embedded default is a short ``reach`` training (both
-stages, 100 s of wall-clock each) into ``runs/reach/quickstart``.
+With no arguments at all the embedded default is a short ``reach`` training (both
+stages, 100 s of wall-clock each) into ``runs/reach/quickstart``; arguments without
+``+task`` are refused (one line, exit 2) rather than applied to that default.
 """
 from __future__ import annotations
 
@@ -260,7 +261,10 @@ def main(argv: list[str] | None = None) -> None:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if not any(a.lstrip("+").startswith("task=") for a in argv) and not any(a.startswith("--") for a in argv):
-        argv = DEFAULT_OVERRIDES + argv
+        if argv:  # (keys without a task used to run the reach quickstart with them, silently)
+            cli_error("no task given: add +task=<name> (valid choices: " + ", ".join(_conf_options("task")) +
+                      "); `python -m sms.train` with no arguments at all runs the reach quickstart")
+        argv = list(DEFAULT_OVERRIDES)
     validate_overrides(argv)
     register_configs()
     register_resolvers()

@@ -260,3 +260,13 @@ def test_an_unknown_experiment_is_one_line_naming_the_choices():
                        capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
     assert r.returncode == 2 and len(lines) == 1 and "cpu" in lines[0] and "many_worlds" in lines[0], r.stderr
+
+
+def test_keys_without_a_task_are_refused_instead_of_running_the_quickstart(tmp_path):
+    """``python -m sms.train seed=1`` used to run the reach quickstart with seed 1, silently: now one line naming
+    the tasks, exit 2, nothing written."""
+    r = subprocess.run([sys.executable, "-m", "sms.train", "seed=1"], capture_output=True, text=True, cwd=tmp_path,
+                       env={**os.environ, "MUJOCO_GL": "egl"})
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
+    assert r.returncode == 2 and len(lines) == 1 and "+task=<name>" in lines[0] and "walk" in lines[0], r.stderr
+    assert not any(tmp_path.iterdir())
