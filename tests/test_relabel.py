@@ -161,18 +161,18 @@ def test_episode_endings_name_the_failure_of_the_last_transition():
         params = {**env.task.base_constraints, **stage.constraints}
         relabel = RewardRelabel(_weights(env, stage), kernel=env.task.kernel, params=params)
         stats = EpisodeStats(window=10, relabel=relabel)
-        assert stats.reasons() == ("time_limit", "fault", "fall", "tracking")
+        assert stats.reasons() == ("time_limit", "fault", "fall", "tracking", "lag")
         zero = env.action_spec.zero()
         for _ in range(2):
             batch = env.rollout(200, policy=lambda td: td.update(zero), break_when_any_done=True)
             assert batch["next", "terminated"][-1].all() and batch.shape[0] < 40  # falls within 0.8 s
             stats.update(batch)
-        assert stats.endings() == {"time_limit": 0.0, "fault": 0.0, "fall": 1.0, "tracking": 0.0}
+        assert stats.endings() == {"time_limit": 0.0, "fault": 0.0, "fall": 1.0, "tracking": 0.0, "lag": 0.0}
         short = env.rollout(5, policy=lambda td: td.update(zero), break_when_any_done=True)
         short["next", "truncated"][-1] = True
         short["next", "done"][-1] = True
         stats.update(short)
-        assert stats.endings(last=1) == {"time_limit": 1.0, "fault": 0.0, "fall": 0.0, "tracking": 0.0}
+        assert stats.endings(last=1) == {"time_limit": 1.0, "fault": 0.0, "fall": 0.0, "tracking": 0.0, "lag": 0.0}
         plain = EpisodeStats(window=10)  # without the kernel: the termination has no name
         plain.update(batch)
         assert plain.endings() == {"time_limit": 0.0, "fault": 0.0, "failure": 1.0}
