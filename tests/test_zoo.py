@@ -220,8 +220,12 @@ def test_zoo_list_prints_every_entry_and_a_bad_command_is_one_line(capsys):
 
     main(["list"])
     out = capsys.readouterr().out
+    main(["list", "--markdown"])
+    md = capsys.readouterr().out.splitlines()
+    assert len(md) == len(ENTRIES) + 2 and all(line.startswith("|") for line in md)
     for name in ENTRIES:
         assert f"python -m sms.evaluate zoo={name}" in out
+        assert any(f"| {name} |" in line and zoo.resolve(name).manifest["description"] in line for line in md)
     with pytest.raises(SystemExit) as e:
         main(["lsit"])
     assert e.value.code == 2 and "valid choices: list, publish" in _err_line(capsys)[0]

@@ -169,19 +169,28 @@ def lineage_of(entry: Entry) -> dict[str, Any]:
             "cpu_s": m["cpu_s"], "lineage": m.get("lineage", {})}
 
 
-def format_table(root: Path | None = None) -> str:
-    """The table of entries: task/name, stage, body, what it does (headline metrics), frames, CPU hours."""
-    rows = [("entry", "stage", "body", "return", "success", "length", "frames", "lineage frames", "CPU h",
-             "episodes", "watch it")]
+def format_table(root: Path | None = None, markdown: bool = False) -> str:
+    """The table of entries: task/name, stage, body, what it does, the deterministic evaluation (return, success,
+    episode length in s), frames and CPU hours (of the entry's own run and of its lineage), how to watch it;
+    ``markdown``: as a Markdown table (the README's)."""
+    rows = [("entry", "stage", "body", "what it does", "return", "success", "episode s", "frames", "CPU h",
+             "lineage frames", "lineage CPU h", "watch it")]
     for name in entry_names(root):
         m = Entry(name, Path(root or ZOO_DIR) / name).manifest
         ev, lin = m["evaluation"], m.get("lineage", {})
-        rows.append((name, f"{m['stage']} {m['stage_name']}", m["body"], f"{ev['return']:.1f}",
-                     f"{ev['success']:.2f}", f"{ev['length']:.1f}", f"{m['frames']:,}",
-                     f"{lin.get('frames', m['frames']):,}", f"{lin.get('cpu_s', m['cpu_s']) / 3600:.2f}",
-                     str(ev["episodes"]), f"python -m sms.evaluate zoo={name}"))
+        dt = float(m.get("control_timestep", 0.02))
+        watch = f"python -m sms.evaluate zoo={name} episodes={ev['episodes']}"
+        rows.append((name, f"{m['stage']} {m['stage_name']}", m["body"], m.get("description", ""),
+                     f"{ev['return']:.1f}", f"{ev['success']:.2f}", f"{ev['length'] * dt:.2f}",
+                     f"{m['frames']:,}", f"{m['cpu_s'] / 3600:.2f}", f"{lin.get('frames', m['frames']):,}",
+                     f"{lin.get('cpu_s', m['cpu_s']) / 3600:.2f}", f"`{watch}`" if markdown else watch))
     if len(rows) == 1:
         return "the zoo is empty (python -m sms.zoo publish RUN_DIR --name NAME adds an entry)"
+    if markdown:
+        lines = ["| " + " | ".join(r) + " |" for r in rows]
+        lines.insert(1, "|" + "---|" * len(rows[0]))
+        return "\n".join(lines)
+    rows = [r[:3] + r[4:] for r in rows]  # (the description is long: the Markdown table has it)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

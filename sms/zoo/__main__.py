@@ -1,4 +1,4 @@
-"""``python -m sms.zoo list`` | ``python -m sms.zoo publish RUN_DIR --name NAME [--episodes 10] [--replace --why TEXT]
+"""``python -m sms.zoo list [--markdown]`` | ``python -m sms.zoo publish RUN_DIR --name NAME [--episodes 10] [--replace --why TEXT]
 [--video PATH] [--description TEXT]``
 
 ``list`` prints the table of the zoo's entries (:func:`sms.zoo.format_table`).  ``publish`` evaluates the latest
@@ -21,6 +21,19 @@ from pathlib import Path
 from typing import Any
 
 from sms.registry import cli_error
+
+
+def _strict(value: Any) -> Any:
+    """``value`` with every non-finite float as None (strict JSON: a metric without episodes is NaN here)."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if hasattr(value, "item") and getattr(value, "size", 1) == 1:  # (a numpy or torch scalar)
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -143,7 +156,7 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
         stored = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))
         stored.run_dir = None  # (where it trained on its machine: a run from the entry picks its own)
         (tmp / zoo.CONFIG).write_text(OmegaConf.to_yaml(stored))
-        (tmp / zoo.MANIFEST).write_text(json.dumps(manifest, indent=1, default=float) + "\n")
+        (tmp / zoo.MANIFEST).write_text(json.dumps(_strict(manifest), indent=1, default=float, allow_nan=False) + "\n")
         size = sum(f.stat().st_size for f in tmp.iterdir())
         if size > zoo.MAX_ENTRY_BYTES:
             cli_error(f"the entry would be {size / 2**20:.1f} MB, over the zoo's {zoo.MAX_ENTRY_BYTES / 2**20:.0f} MB "
@@ -165,7 +178,8 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m sms.zoo", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command")
-    sub.add_parser("list", help="the table of entries")
+    lst = sub.add_parser("list", help="the table of entries")
+    lst.add_argument("--markdown", action="store_true", help="as a Markdown table (the README's)")
     pub = sub.add_parser("publish", help="evaluate a run and add it to the zoo")
     pub.add_argument("run_dir", type=Path)
     pub.add_argument("--name", required=True)
@@ -185,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "list":
         from sms import zoo
 
-        print(zoo.format_table())
+        print(zoo.format_table(markdown=args.markdown))
         return
     if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
         cli_error(f"--video must end in .mp4 or .gif, got {str(args.video)!r}")
