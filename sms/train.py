@@ -212,6 +212,47 @@ def quiet_console() -> None:
         logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
+def _flat(node, prefix: str = "") -> dict:
+    if isinstance(node, dict):
+        out = {}
+        for k, v in node.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+def record_config_changes(run_dir: Path, new: dict) -> dict:
+    """When ``run_dir`` already holds a run whose ``config.yaml`` differs from ``new`` (a command re-run with a
+    changed learning rate or reward weight continues that run): say so in one warning naming every changed key,
+    and append ``{"time", "changed": {key: [old, new]}}`` to ``config_changes.jsonl`` before config.yaml is
+    overwritten, so the run's history keeps what it trained with.  Returns the changes."""
+    import json
+    import time
+
+    from omegaconf import OmegaConf
+
+    path = run_dir / "config.yaml"
+    if not path.is_file() or not (run_dir / "checkpoints").is_dir():
+        return {}
+    try:
+        old = _flat(OmegaConf.to_container(OmegaConf.load(path), resolve=True))
+    except Exception:  # noqa: BLE001 - an unreadable old config is replaced, as before
+        return {}
+    fresh = _flat(new)
+    changed = {k: [old.get(k), fresh.get(k)] for k in sorted(set(old) | set(fresh))
+               if old.get(k) != fresh.get(k) and not k.startswith("hydra.")}
+    if changed:
+        shown = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in list(changed.items())[:8])
+        more = f" (+{len(changed) - 8} more)" if len(changed) > 8 else ""
+        logging.getLogger("sms.train").warning(
+            "%s holds a run trained with other keys; continuing it with %s%s (recorded in config_changes.jsonl; "
+            "name=/run_dir= starts a new run instead)", run_dir, shown, more)
+        with open(run_dir / "config_changes.jsonl", "a") as f:
+            f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "changed": changed},
+                               default=str) + "\n")
+    return changed
+
+
 def _main(cfg) -> None:
     import shutil
 
@@ -240,6 +281,7 @@ def _main(cfg) -> None:
         if isinstance(e, _bad_input_types()):
             cli_error(_one_line(e))
         raise
+    record_config_changes(run_dir, OmegaConf.to_container(cfg, resolve=True))
     tmp = run_dir / ".config.yaml.tmp"
     tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     tmp.replace(run_dir / "config.yaml")

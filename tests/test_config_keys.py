@@ -270,3 +270,23 @@ def test_keys_without_a_task_are_refused_instead_of_running_the_quickstart(tmp_p
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
     assert r.returncode == 2 and len(lines) == 1 and "+task=<name>" in lines[0] and "walk" in lines[0], r.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_rerunning_a_run_directory_with_changed_keys_records_them_before_overwriting_its_config(tmp_path):
+    """The same run directory with a changed learning rate continues the run (as documented) but no longer
+    silently: config_changes.jsonl keeps each changed key's old and new value, and a warning names them."""
+    import json
+
+    from sms.train import main
+
+    run = tmp_path / "run"
+    base = [*TINY, "+stage=1", f"run_dir={run}", "collector.total_frames=40", "checkpoint.interval=1000"]
+    main(base)
+    assert not (run / "config_changes.jsonl").exists()
+    main([*base, "optim.lr=1e-3", "collector.total_frames=60"])
+    changes = [json.loads(line) for line in (run / "config_changes.jsonl").read_text().splitlines()]
+    assert len(changes) == 1
+    assert changes[0]["changed"]["optim.lr"] == [3e-4, 1e-3]
+    assert changes[0]["changed"]["collector.total_frames"] == [40, 60]
+    assert "optim.batch_size" not in changes[0]["changed"]
+    assert "lr: 0.001" in (run / "config.yaml").read_text()
