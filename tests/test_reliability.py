@@ -675,8 +675,8 @@ def test_evaluate_bad_input_one_line_exit_2(trained_run, tmp_path, capsys):
         ([f"run_dir={run}"], "no usable checkpoint"),
         ([f"run_dir={run}", "episodes=0"], "episodes must be at least 1"),
         ([f"run_dir={run}", "episodes=many"], "must be integers"),
-        ([f"run_dir={run}", "bogus=1"], "unknown argument 'bogus'; valid keys: run_dir, episodes, stage, video"),
-        (["episodes=2"], "run_dir=<path> is required"),
+        ([f"run_dir={run}", "bogus=1"], "unknown argument 'bogus'; valid keys: run_dir, zoo, episodes, stage, video"),
+        (["episodes=2"], "run_dir=<path> or zoo=<task>/<name> is required"),
         # every argument is checked before any work: these fail before the (unusable) checkpoint is read
         ([f"run_dir={run}", "video=clip.tif"], "video must be a path ending in .mp4 or .gif, or none; got 'clip.tif'"),
         ([f"run_dir={run}", "video=.mp4"], "video must be a path ending in .mp4 or .gif"),
@@ -691,7 +691,7 @@ def test_evaluate_bad_input_one_line_exit_2(trained_run, tmp_path, capsys):
         (["+task=walk", "policy=reference", "stage=9"], "stage 9 does not exist in the 'walk' curriculum"),
         (["+task=walk", "policy=reference", "episodes=0"], "episodes must be at least 1"),
         (["+task=walk", "policy=reference", "body=nope"], "unknown body 'nope'"),
-        (["+task=walk", "policy=reference", f"run_dir={run}"], "run_dir names a trained run"),
+        (["+task=walk", "policy=reference", f"run_dir={run}"], "run_dir names a trained one"),
         (["+task=nope", "policy=reference"], "unknown task 'nope'; valid choices:"),
         (["+task=walk", "policy=reference", "+task.options.body=myolegs"], "task.options.body is not a task option"),
     ]
