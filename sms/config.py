@@ -309,24 +309,10 @@ def validate(cfg: TrainConfig) -> None:
         if not ok:
             raise _bad(name, value, rule)
     _check_advancement_metrics(cfg)
-    if cfg.init_from is not None:
-        from sms import zoo
-
-        zoo.check_fits(_zoo_entry(cfg.init_from), cfg)
     for i, stage in enumerate(cfg.curriculum.stages):
         frames = ((stage or {}).get("advance") or {}).get("frames") if isinstance(stage, dict) else None
         if frames is not None and (not isinstance(frames, int) or frames < 1):
             raise _bad(f"curriculum.stages.{i}.advance.frames", frames, "a whole number of frames, at least 1")
-
-
-def _zoo_entry(name: str):
-    """The zoo entry ``init_from`` names (``zoo:<task>/<name>``); ``ValueError`` naming the valid ones otherwise."""
-    from sms import zoo
-
-    if not str(name).startswith("zoo:"):
-        raise ValueError(f"init_from must be zoo:<task>/<name>, got {name!r}; valid choices: "
-                         f"{', '.join('zoo:' + n for n in zoo.entry_names()) or '(the zoo is empty)'}")
-    return zoo.resolve(name)
 
 
 def _check_advancement_metrics(cfg: TrainConfig) -> None:

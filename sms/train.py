@@ -186,6 +186,9 @@ def check_config(argv: list[str]) -> list[Path]:
         typed = to_typed(cfg)
         validate(typed)
         Curriculum.from_dict(dict(task=typed.curriculum.task, stages=typed.curriculum.stages))
+        from sms.zoo import check_init_from
+
+        check_init_from(typed)  # (init_from=zoo:...: the entry exists and fits this run's task, body and networks)
         hydra_dir = Path(OmegaConf.select(cfg, "hydra.run.dir"))
     except (HydraException, OmegaConfBaseException, *_bad_input_types()) as e:
         cli_error(_one_line(e) + _valid_keys_hint(e))

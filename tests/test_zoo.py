@@ -21,14 +21,6 @@ TINY = ["collector.init_random_frames=0", "collector.frames_per_batch=20", "opti
         "checkpoint.interval=1000"]
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _err_line(capsys) -> list[str]:
     return [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and "GLFW" not in ln
             and "warnings.warn" not in ln]

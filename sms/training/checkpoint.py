@@ -157,7 +157,8 @@ def read_state(ck: Path) -> dict[str, Any]:
     return load_tensors(ck / "state.pt")
 
 
-def _sha256(path: Path) -> str:
+def sha256(path: Path) -> str:
+    """The sha256 of a file's bytes (hex)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -171,7 +172,7 @@ def _files(ck: Path) -> list[str]:
 
 def write_manifest(ck: Path) -> None:
     """Write ``ck/manifest.json`` (size and sha256 of every other file): the last file of a checkpoint."""
-    files = {rel: {"size": (ck / rel).stat().st_size, "sha256": _sha256(ck / rel)} for rel in _files(ck)}
+    files = {rel: {"size": (ck / rel).stat().st_size, "sha256": sha256(ck / rel)} for rel in _files(ck)}
     tmp = ck / f".{MANIFEST}.tmp"
     with open(tmp, "w") as f:
         json.dump({"version": 1, "files": files}, f)
@@ -200,7 +201,7 @@ def validate_checkpoint(ck: Path) -> str | None:
     for rel, meta in files.items():
         if (ck / rel).stat().st_size != meta["size"]:
             return f"{rel} has {(ck / rel).stat().st_size} bytes, manifest says {meta['size']}"
-        if _sha256(ck / rel) != meta["sha256"]:
+        if sha256(ck / rel) != meta["sha256"]:
             return f"{rel} does not match its sha256"
     return None
 

@@ -21,12 +21,13 @@ Use one: ``python -m sms.evaluate zoo=walk/stand``, ``python -m sms.train ... in
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from sms.training.checkpoint import sha256  # noqa: F401  (the zoo's hashes are the checkpoints')
 
 ZOO_DIR = Path(__file__).resolve().parent
 WEIGHTS, CONFIG, MANIFEST = "weights.pt", "config.yaml", "manifest.json"
@@ -39,14 +40,6 @@ MAX_ENTRY_BYTES = 10 * 2**20
 #: the whole zoo at most this
 MAX_ZOO_BYTES = 40 * 2**20
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def entry_names(root: Path | None = None) -> list[str]:
@@ -153,11 +146,24 @@ def model_differences(theirs, ours, prefix: str = "model") -> list[str]:
     return out
 
 
+def init_from(name: str) -> Entry:
+    """The zoo entry ``init_from`` names (``zoo:<task>/<name>``); ``ValueError`` naming the valid ones otherwise."""
+    if not str(name).startswith("zoo:"):
+        raise ValueError(f"init_from must be zoo:<task>/<name>, got {name!r}; valid choices: "
+                         f"{', '.join('zoo:' + n for n in entry_names()) or '(the zoo is empty)'}")
+    return resolve(name)
+
+
+def check_init_from(cfg) -> None:
+    """``ValueError`` (one line) unless ``cfg.init_from`` is unset or names an entry a run of ``cfg`` can start
+    from (:func:`check_fits`): ``sms.train`` calls it before anything is written."""
+    if cfg.init_from is not None:
+        check_fits(init_from(cfg.init_from), cfg)
+
+
 def init_from_entry(name: str, cfg) -> tuple[Entry, dict[str, Any]]:
     """The entry of ``init_from`` (``zoo:<task>/<name>``) and its weights, checked against ``cfg``."""
-    from sms.config import _zoo_entry
-
-    entry = _zoo_entry(name)
+    entry = init_from(name)
     check_fits(entry, cfg)
     return entry, entry.weights()
 
