@@ -157,11 +157,11 @@ def build_policy(cfg, loss_state: dict, number: int, stage_frames: int, source: 
     return cfg, agent, env
 
 
-_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body")
+_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body", "deterministic")
 #: the video formats ``write_video`` writes (MP4 through OpenCV, GIF through imageio)
 VIDEO_SUFFIXES = (".mp4", ".gif")
 USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  [episodes=20] [stage=N] [out=DIR]
-                              [video=PATH|none] [threads=1]
+                              [video=PATH|none] [threads=1] [deterministic=true|false]
        python -m sms.evaluate +task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
                               [video=PATH|none] [threads=1] [+task.options.NAME=VALUE ...]
 
@@ -178,6 +178,8 @@ USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  
             runs/<task>/zoo-<name>; reference: runs/<task>/reference)
   video     the video of the first episodes: a path ending in .mp4 or .gif (default OUT/episode.mp4), or none
   threads   torch threads of this process (default 1)
+  deterministic  true (default): the mode of the trained policy; false: actions sampled from it (seeded: the
+            same episodes each time)
   +task.options.NAME=VALUE  a task option of the replayed task (policy=reference only; YAML values)"""
 
 #: the baseline policies of ``policy=``: each unit's excitation from the batch shape and unit count
@@ -202,6 +204,7 @@ class Request:
     threads: int
     options: dict[str, str]
     zoo: str | None = None  # a zoo entry (<task>/<name>) instead of run_dir
+    deterministic: bool = True  # the policy's mode (else sampled actions)
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -335,8 +338,13 @@ def parse(argv: list[str]) -> Request:
             cli_error(str(e))
     if out.exists() and not out.is_dir():
         cli_error(f"out={out} is not a directory")
+    det = args.get("deterministic", "true").strip().lower()
+    if det not in ("true", "false"):
+        cli_error(f"deterministic must be true or false, got {args['deterministic']!r}")
+    if det == "false" and policy != "trained":
+        cli_error(f"deterministic=false applies to a trained policy only, not policy={policy}")
     return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options,
-                   zoo=zoo_name if policy == "trained" else None)
+                   zoo=zoo_name if policy == "trained" else None, deterministic=det == "true")
 
 
 def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[str, Any]:
@@ -346,7 +354,7 @@ def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[
     frames: list | None = None if req.video is None else []
     traces: list = []
     result = evaluate(actor, env, episodes=req.episodes, frames=frames, render_episodes=render_episodes,
-                      out_dir=req.out, traces=traces)
+                      out_dir=req.out, traces=traces, deterministic=req.deterministic)
     from sms.evaluation.episodes import episodes_figure
 
     result["figure"] = episodes_figure(traces, env.task.control_timestep, req.out / "episodes.png", title=title)
@@ -370,8 +378,11 @@ def run_trained(req: Request) -> dict[str, Any]:
         _, agent, env = load_trained(req.run_dir, req.stage)
         title = req.run_dir.name
     has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
-    result = _report(agent.actor, env, req, f"{title}: {req.episodes} deterministic episodes",
+    torch.manual_seed(10_000)  # (deterministic=false samples the same actions every time)
+    mode = "deterministic" if req.deterministic else "stochastic"
+    result = _report(agent.actor, env, req, f"{title}: {req.episodes} {mode} episodes",
                      render_episodes=1 if has_report else 3)
+    result = {"deterministic": req.deterministic, **result}
     return {"zoo": req.zoo, **result} if req.zoo is not None else result
 
 

@@ -234,7 +234,14 @@ def test_evaluate_zoo_runs_the_entry_and_rejects_bad_names_and_mismatches(tmp_pa
     assert metrics["zoo"] == name
     assert abs(metrics["return"] - zoo.resolve(name).manifest["evaluation"]["returns"][0]) < 1e-6 + 0.01 * abs(
         metrics["return"])
-    for argv, needle in ([["zoo=walk/nonesuch"], "valid choices"], [[f"zoo={name}", "body=myolegs"], "trained on"],
+    assert metrics["deterministic"] is True
+    # deterministic=false samples actions from the policy (seeded: the same episodes again), not its mode
+    for run in ("a", "b"):
+        sms.evaluate.main([f"zoo={name}", "episodes=1", f"out={tmp_path / run}", "video=none", "deterministic=false"])
+    sampled = [json.loads((tmp_path / r / "metrics.json").read_text()) for r in ("a", "b")]
+    assert sampled[0]["deterministic"] is False and sampled[0]["return"] == sampled[1]["return"]
+    assert sampled[0]["return"] != metrics["return"]
+    for argv, needle in ([["zoo=walk/nonesuch"], "valid choices"], [[f"zoo={name}", "deterministic=maybe"], "true or false"], [[f"zoo={name}", "body=myolegs"], "trained on"],
                          [[f"zoo={name}", "run_dir=x"], "not both"], [[f"zoo={name}", "policy=zero", "+task=reach"],
                                                                     "drop one"]):
         capsys.readouterr()
