@@ -128,6 +128,8 @@ EVAL_VALUES = {
     "task": ["walk", "reach", "bike", "nope", ""],
     "run_dir": ["RUN", "missing", ""],
     "task.options.cadence_scale": ["1.22", "[", "x"],
+    "zoo": ["reach/near", "walk/nope", "reach", ""],
+    "deterministic": ["true", "false", "FALSE", "maybe", ""],
 }
 eval_value = st.one_of(st.sampled_from(WEIRD), st.text(st.characters(codec="utf-8", exclude_characters="\x00"),
                                                         max_size=8))
