@@ -4,12 +4,18 @@
 #   2. `bench.warp` at 1,024 and 4,096 worlds (reach and walk on myolegs: physics, the env step);
 #   3. a 5-minute walk training on myolegs at 4,096 worlds with the many-worlds learner preset
 #      (`+experiment=many_worlds`), printing frames/s and the return curve (history.json).
-# On a machine without a CUDA GPU it says so in one line and exits 0.  Needs the project installed
+# On a machine without a CUDA GPU it says so in one line and exits 0; a missing dependency exits 1 naming it.
+# Needs the project installed
 # (`make setup`); results go to $OUT (or runs/device_check).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 [ -x "$PY" ] || PY=python3
+# A missing dependency is a failure, not a missing GPU (issue 30): import everything the check uses first.
+if ! err=$("$PY" -c "import torch, sms, mujoco, mujoco_warp, warp" 2>&1); then
+  echo "device_check: the project is not installed for $PY: $(echo "$err" | tail -1)" >&2
+  exit 1
+fi
 if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)" 2>/dev/null; then
   echo "device_check: no CUDA GPU on this machine (torch.cuda.is_available() is False): nothing measured"
   exit 0

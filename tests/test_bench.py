@@ -353,3 +353,28 @@ def test_run_curves_since_first_starts_each_run_at_its_first_log(tmp_path, monke
         run_curves.plot_compare({n: run_curves.read_scalars(tmp_path / n) for n in ("continued", "fresh")},
                                 tmp_path / "x.png", since_first=since_first)
         assert [line.get_xdata()[0] for line in shown["ax"][0, 0].get_lines()] == starts
+
+
+def test_device_check_fails_loudly_on_a_missing_dependency_and_says_no_gpu_otherwise(tmp_path):
+    """bench/device_check.sh: a Python without the project is exit 1 naming the missing module (it used to read as
+    'no CUDA GPU', exit 0); with the project and no GPU (this machine) one line and exit 0."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "bench" / "device_check.sh"
+    bare = tmp_path / "python"
+    bare.write_text("#!/bin/sh\nexec %s -I -S \"$@\"\n" % sys.executable)  # (no site-packages: no torch)
+    bare.chmod(0o755)
+    r = subprocess.run(["bash", str(script)], env={"PATH": "/usr/bin:/bin", "PY": str(bare), "OUT": str(tmp_path / "o")},
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "not installed" in r.stderr and "No module named" in r.stderr, r.stderr
+    import torch
+
+    if torch.cuda.is_available() or shutil.which("nvidia-smi"):
+        return  # (a GPU machine runs the check itself)
+    r = subprocess.run(["bash", str(script)], env={"PATH": "/usr/bin:/bin", "PY": sys.executable,
+                                                   "OUT": str(tmp_path / "o")}, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0 and "no CUDA GPU" in r.stdout, (r.stdout, r.stderr)
