@@ -529,6 +529,12 @@ def test_keypoint_frame_pelvis_judges_the_pose_not_the_lag():
     assert float(kernel.success(x, world)) == 0.0 and float(kernel.reward_terms(x, world)["keypoints"]) < 0.01
     with pytest.raises(ValueError, match="keypoint_frame of task walk must be 0 \\(world\\) or 1"):
         task.apply_stage({}, {"keypoint_frame": 0.5})
+    # the reference_in_world switch: the observation shows the lag (0.4 m in every keypoint's x), the reward does not
+    task.apply_stage({}, {}, {"reference_in_world": True})
+    seen = task._reference_obs(physics).reshape(-1, 3) - obs_on.reshape(-1, 3)
+    np.testing.assert_allclose(seen[:, 0], 0.4, atol=1e-6)
+    np.testing.assert_allclose(seen[:, 1:], 0.0, atol=1e-6)
+    assert task.reward_inputs(physics)["keypoint_mean_local"] == pytest.approx(float(lag["keypoint_mean_local"]))
     env.close()
 
 

@@ -41,6 +41,12 @@ def _stage(task, number=1, **constraints):
     return stage
 
 
+def _switched(stage, **switches):
+    """``stage`` (a dict) with some switches changed."""
+    stage["switches"] = {**(stage.get("switches") or {}), **switches}
+    return stage
+
+
 #: (task, body, stage, options) of each compared scene
 SCENES = {
     "reach": ("reach", None, 1, {}),
@@ -49,6 +55,8 @@ SCENES = {
     "walk_relaxed": ("walk", "myolegs", 2, {}),
     # stage 3: the clip from a random phase, keypoints in the world (its 0.15 m tolerance ends episodes in 20 steps)
     "walk_strict": ("walk", "myolegs", _stage("walk", 3, max_keypoint_error=10.0), {}),
+    # stage 2 with the reference observation in the world (reference_in_world): the pelvis' lag is observed
+    "walk_world_obs": ("walk", "myolegs", _switched(_stage("walk", 2), reference_in_world=True), {}),
     "manip": ("manip", None, 1, {"senses": NO_VISION}),
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
@@ -69,6 +77,7 @@ TOLERANCE = {
     # so each touch sensor's share differs between the solvers while the other keys agree to 1e-4)
     "walk": {"default": 0.02, ("observation", "touch"): 0.07},
     "walk_relaxed": {"default": 0.02, ("observation", "touch"): 0.07},
+    "walk_world_obs": {"default": 0.02, ("observation", "touch"): 0.07},
     "walk_strict": {"default": 0.02, ("observation", "touch"): 0.07},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
     "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),

@@ -149,6 +149,10 @@ class Walk(SMSTask):
             # the reference is the quiet stance walking into the clip over initiation_time s (episodes start in
             # the stance, still, whatever init_phase_max), not the clip from a random phase
             "gait_initiation": False,
+            # the reference observation compares keypoints in the world even when keypoint_frame is 1: a body that
+            # falls behind the reference sees how far (the pelvis' lag in every keypoint's xy), where the pelvis
+            # frame hides it; the reward and the endings keep keypoint_frame's comparison
+            "reference_in_world": False,
         }
 
     def default_constraints(self):
@@ -248,8 +252,8 @@ class Walk(SMSTask):
         nxt = self._frame(self._t + self.control_timestep * self.constraints["playback"])
         kp = self.keypoint_positions(physics)
         d = nxt.keypoints[self._kp_index] - kp
-        if self.constraints["keypoint_frame"]:  # each relative to its pelvis' horizontal position
-            d[:, :2] -= nxt.root_pos[:2] - self.views(physics).pelvis_xy()
+        if self.constraints["keypoint_frame"] and not self.switches.get("reference_in_world"):
+            d[:, :2] -= nxt.root_pos[:2] - self.views(physics).pelvis_xy()  # each relative to its pelvis' xy
         return d.reshape(-1)
 
     # ----------------------------------------------------------- geometry

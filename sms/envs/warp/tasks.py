@@ -188,7 +188,8 @@ class WalkBatch(BatchedTask):
         self.pelvis = int(cphysics.bind(task.pelvis_body).element_id)
         self._root_of_pelvis = int(cphysics.model.body_rootid[self.pelvis])
         self.playback = float(self.constraints["playback"])
-        self.local = bool(self.constraints["keypoint_frame"])
+        # (the observation's frame: :meth:`Walk._reference_obs`, the pelvis' unless the reference_in_world switch)
+        self.local = bool(self.constraints["keypoint_frame"]) and not bool(task.switches.get("reference_in_world"))
 
     def capture(self, world, task, cphysics):
         self.t[world] = float(task.reference_time)
