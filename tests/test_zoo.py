@@ -294,8 +294,6 @@ def test_init_from_an_entry_starts_from_its_networks_reaches_the_update_step_and
 def test_init_from_a_bad_entry_is_one_line_exit_2_and_writes_nothing(value, needle, tmp_path, capsys):
     from sms.train import main
 
-    if value == "zoo:walk/stand" and value[4:] not in ENTRIES:
-        pytest.skip("walk/stand not published")
     run = tmp_path / "run"
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
@@ -308,8 +306,6 @@ def test_init_from_a_bad_entry_is_one_line_exit_2_and_writes_nothing(value, need
 def test_init_from_an_entry_of_another_body_names_the_body(tmp_path, capsys):
     from sms.train import main
 
-    if "walk/stand" not in ENTRIES:
-        pytest.skip("walk/stand not published")
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
         main(["+task=walk", "init_from=zoo:walk/stand", f"run_dir={tmp_path / 'run'}"])  # (walk's body: sms_human)
