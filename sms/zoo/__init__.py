@@ -59,10 +59,6 @@ class Entry:
     def manifest(self) -> dict[str, Any]:
         return json.loads((self.path / MANIFEST).read_text())
 
-    @property
-    def task(self) -> str:
-        return self.name.split("/", 1)[0]
-
     def config(self):
         """The entry's training config (an OmegaConf node)."""
         from omegaconf import OmegaConf

@@ -104,13 +104,11 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
     except Exception as e:  # noqa: BLE001 - a policy or env that fails to run is a refusal, not a traceback
         env.close()
         cli_error(f"the evaluation of {ck} failed ({type(e).__name__}: {' '.join(str(e).split())[:200]})")
-    stage_name = env.task.stage_name if hasattr(env.task, "stage_name") else None
     dt = env.task.control_timestep
     env.close()
     returns = [float(t["return"]) for t in traces]
     if not all(math.isfinite(r) for r in returns):
         cli_error(f"the evaluation of {ck} gave a non-finite return ({returns}): not published")
-    curriculum_stage = next((s for i, s in enumerate(cfg.curriculum.stages, 1) if i == stage_no), {})
     invocations = _read_jsonl(run_dir / "invocations.jsonl")
     parent = json.loads((run_dir / "parent.json").read_text()) if (run_dir / "parent.json").is_file() else None
     cost = state.get("cost", {"wall_s": float("nan"), "cpu_s": float("nan")})
@@ -133,7 +131,7 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
     # (the task's figures written by evaluate are left out: the entry keeps numbers)
     manifest = {
         "name": f"{task}/{name}", "task": task, "stage": stage_no,
-        "stage_name": (curriculum_stage or {}).get("name", stage_name), "stage_frames": stage_frames,
+        "stage_name": cfg.curriculum.stages[stage_no - 1]["name"], "stage_frames": stage_frames,
         "body": str(cfg.body.name), "seed": cfg.seed,
         "commits": sorted({i["commit"] for i in invocations if i.get("commit")}),
         "commands": [" ".join(i["argv"]) for i in invocations],
