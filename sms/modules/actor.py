@@ -119,6 +119,27 @@ def make_probabilistic_actor(net: HierarchicalActorNet, in_keys: Sequence[Nested
     )
 
 
+def direct_actor_net(actor_network: ProbabilisticActor):
+    """``(net, in_keys)`` of an actor that :func:`make_probabilistic_actor` built (a net with
+    ``distribution_params`` under tanh-normal heads on [-1, 1]), whose distribution a caller may then draw
+    from directly (:func:`tanh_normal_rsample`); ``None`` for any other actor (the caller goes through
+    TorchRL's modules)."""
+    try:
+        module, dist_module = actor_network.module[0], actor_network.module[-1]
+        net = module.module
+    except (AttributeError, IndexError, TypeError):
+        return None
+    if not hasattr(net, "distribution_params"):
+        return None
+    kwargs = getattr(dist_module, "distribution_kwargs", None) or {}
+    extra = kwargs.get("extra_kwargs") or {}
+    if kwargs.get("distribution_map") != {"group": TanhNormal, "unit": TanhNormal} or any(
+            ((extra.get(h) or {}).get("low"), (extra.get(h) or {}).get("high")) != (-1.0, 1.0)
+            for h in ("group", "unit")):
+        return None
+    return net, list(module.in_keys)
+
+
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _LOG_2 = math.log(2.0)
 

@@ -87,13 +87,14 @@ from tensordict.nn import TensorDictModule, TensorDictParams, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor, nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.modules import ProbabilisticActor
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import SACLoss
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
 
-from sms.modules.actor import EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, ActionRefinement, tanh_normal_rsample
+from sms.modules.actor import (EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, ActionRefinement, direct_actor_net,
+                              tanh_normal_rsample)
 from sms.modules.critic import CRITIC_FEATURES_KEY
 from sms.modules.functional import compile_plain_encoder, compile_qnet
 
@@ -110,27 +111,17 @@ class _Context:
 
 
 def _direct_actor(actor_network: ProbabilisticActor, params: TensorDictParams):
-    """``(net, in_keys)`` when the loss may call the actor's net directly: a net with
-    ``distribution_params`` whose parameters are the loss's own, and tanh-normal heads on [-1, 1]
-    (what :func:`sms.modules.actor.make_probabilistic_actor` builds); else ``None``."""
-    try:
-        module, dist_module = actor_network.module[0], actor_network.module[-1]
-        net = module.module
-    except (AttributeError, IndexError, TypeError):
+    """``(net, in_keys)`` when the loss may call the actor's net directly: sms's hierarchical actor
+    (:func:`~sms.modules.actor.direct_actor_net`) whose parameters are the loss's own; else ``None``."""
+    direct = direct_actor_net(actor_network)
+    if direct is None:
         return None
-    if not hasattr(net, "distribution_params"):
-        return None
-    kwargs = getattr(dist_module, "distribution_kwargs", None) or {}
-    extra = kwargs.get("extra_kwargs") or {}
-    if kwargs.get("distribution_map") != {"group": TanhNormal, "unit": TanhNormal} or any(
-            ((extra.get(h) or {}).get("low"), (extra.get(h) or {}).get("high")) != (-1.0, 1.0)
-            for h in ("group", "unit")):
-        return None
+    net = direct[0]
     own = list(net.parameters()) + list(net.buffers())
     theirs = list(params.values(True, True))
     if len(own) != len(theirs) or any(a is not b for a, b in zip(sorted(own, key=id), sorted(theirs, key=id))):
         return None
-    return net, list(module.in_keys)
+    return direct
 
 
 class HierarchicalSACLoss(SACLoss):

@@ -15,6 +15,7 @@ from typing import Any, Callable, Iterable
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 from sms.config import TrainConfig
 from sms.curricula import Stage
@@ -54,9 +55,43 @@ class WarmupPolicy(torch.nn.Module):
         self.n_groups = int(agent.refinement.group_index.max()) + 1
         self.n_units = int(agent.refinement.group_index.numel())
 
+    def _direct(self):
+        """``(net, in_keys, refinement)`` when the actor is sms's hierarchical one (its first module), else
+        ``None``; looked up on each call (a worker's copy of the policy holds its own modules)."""
+        from sms.modules.actor import EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, ActionRefinement, \
+            direct_actor_net
+
+        actor = self.agent.actor
+        try:
+            direct = direct_actor_net(actor[0]) if len(actor) == 2 else None
+            refinement = actor[1]
+        except (TypeError, IndexError, KeyError, AttributeError):
+            return None
+        if (direct is None or not isinstance(refinement, ActionRefinement)
+                or list(refinement.in_keys) != [GROUP_ACTION_KEY, UNIT_ACTION_KEY]
+                or list(refinement.out_keys) != [EXCITATION_KEY]):
+            return None
+        return (*direct, refinement)
+
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if self.random_frames <= 0:
-            return self.agent.actor(td)
+            direct = self._direct() if exploration_type() == ExplorationType.RANDOM else None
+            if direct is None:
+                return self.agent.actor(td)
+            # the draw that TorchRL's ProbabilisticActor makes (group head first, one standard normal per
+            # element), from the net's distribution parameters, without building distribution objects or
+            # the intermediate tensordicts: 2.1 -> 1.0 ms a frame for walk on myolegs, one CPU thread
+            from sms.modules import GROUP_ACTION_KEY, UNIT_ACTION_KEY
+            from sms.modules.actor import EXCITATION_KEY, tanh_normal_rsample
+
+            net, keys, refinement = direct
+            g_loc, g_scale, u_loc, u_scale = net.distribution_params(*(td.get(k) for k in keys))
+            group, _ = tanh_normal_rsample(g_loc, g_scale)
+            unit, _ = tanh_normal_rsample(u_loc, u_scale)
+            td.set(GROUP_ACTION_KEY, group)
+            td.set(UNIT_ACTION_KEY, unit)
+            td.set(EXCITATION_KEY, refinement.refine(group, unit))
+            return td
         from sms.modules import GROUP_ACTION_KEY, UNIT_ACTION_KEY
         from sms.modules.actor import GROUP_HIGH, GROUP_LOW
 

@@ -175,21 +175,24 @@ def make_agent(cfg: TrainConfig, env, grouping, input_samples: TensorDictBase | 
 
 def make_replay_buffer(cfg: TrainConfig, scratch_dir: Path, relabel: RewardRelabel,
                        generator: torch.Generator | None = None):
-    """One buffer for every stage (a memmap under ``scratch_dir``, or in memory on ``replay_buffer.device``);
-    ``relabel`` recomputes rewards when sampling.
+    """One buffer for every stage (a memmap under ``scratch_dir``, or in memory on ``replay_buffer.device``),
+    each transition packed into one row per dtype (:mod:`sms.training.storage`); ``relabel`` recomputes
+    rewards when sampling.
 
     ``generator`` drives the sampler (its state goes into checkpoints, so that a
     resumed run samples the batches an uninterrupted one does).
     """
-    from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data import TensorDictReplayBuffer
+
+    from sms.training.storage import PackedMemmapStorage, PackedTensorStorage
 
     # The scratch memmaps are working state: checkpoints hold the buffer's contents.
     shutil.rmtree(scratch_dir, ignore_errors=True)
     if cfg.replay_buffer.device is None:
         scratch_dir.mkdir(parents=True, exist_ok=True)
-        storage = LazyMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir))
+        storage = PackedMemmapStorage(cfg.replay_buffer.size, scratch_dir=str(scratch_dir))
     else:  # in memory on a device: no disk, no host round trip on a GPU (replay_buffer.device)
-        storage = LazyTensorStorage(cfg.replay_buffer.size, device=cfg.replay_buffer.device)
+        storage = PackedTensorStorage(cfg.replay_buffer.size, device=cfg.replay_buffer.device)
     return TensorDictReplayBuffer(
         storage=storage,
         batch_size=cfg.optim.batch_size,

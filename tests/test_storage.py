@@ -1,0 +1,92 @@
+"""The packed replay storage and the collector policy's direct draw: the same data and actions as TorchRL's
+paths, fewer tensors to index."""
+import pytest
+import torch
+from tensordict import NonTensorData, TensorDict
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from sms.modules import EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, make_agent
+from sms.training.backends import WarmupPolicy
+from sms.training.storage import PackedMemmapStorage, PackedTensorStorage
+
+
+def _transitions(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict({
+        "observation": {"joint_pos": torch.randn(n, 5, generator=g), "touch": torch.randn(n, 2, 3, generator=g)},
+        "action": {"excitation": torch.rand(n, 4, generator=g)},
+        "step_count": torch.randint(0, 100, (n, 1), generator=g),
+        "traj": torch.randint(0, 9, (n,), generator=g),
+        "next": {"reward": torch.randn(n, 1, generator=g), "done": torch.rand(n, 1, generator=g) > 0.5,
+                 "observation": {"joint_pos": torch.randn(n, 5, generator=g)}},
+    }, batch_size=[n])
+
+
+def _buffer(storage, seed=3):
+    return TensorDictReplayBuffer(storage=storage, batch_size=16, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("packed,plain", [(PackedTensorStorage, LazyTensorStorage),
+                                          (PackedMemmapStorage, LazyMemmapStorage)])
+def test_packed_storage_samples_what_torchrl_storage_samples(packed, plain, tmp_path):
+    kwargs = {"scratch_dir": str(tmp_path / "m")} if packed is PackedMemmapStorage else {}
+    a = _buffer(packed(100, **kwargs))
+    b = _buffer(plain(100, **({"scratch_dir": str(tmp_path / "p")} if kwargs else {})))
+    for i in range(3):  # past capacity: the cursor wraps the same way
+        data = _transitions(40, seed=i)
+        a.extend(data.clone())
+        b.extend(data.clone())
+    assert len(a) == len(b) == 100
+    # one block per dtype (float32, int64, bool) instead of one tensor per entry
+    assert sorted(a.storage._storage.keys()) == ["packed.bool", "packed.float32", "packed.int64"]
+    for _ in range(3):
+        sa, sb = a.sample(), b.sample()
+        assert sorted(map(str, sa.keys(True, True))) == sorted(map(str, sb.keys(True, True)))
+        for key in sb.keys(True, True):
+            assert sa.get(key).dtype == sb.get(key).dtype
+            assert torch.equal(sa.get(key), sb.get(key)), key
+    assert torch.equal(a.storage.get(slice(0, 100))["observation", "touch"],
+                       b.storage.get(slice(0, 100))["observation", "touch"])
+    one = _transitions(1, seed=9)[0]
+    a.add(one)  # a single transition (no batch dimension)
+    assert torch.equal(a.storage.get(len(a) - 1 if len(a) < 100 else 20)["traj"], one["traj"])
+
+
+def test_packed_storage_refuses_a_new_entry_and_non_tensors():
+    rb = _buffer(PackedTensorStorage(50))
+    rb.extend(_transitions(10))
+    extra = _transitions(5)
+    extra["extra"] = torch.zeros(5, 2)
+    with pytest.raises(KeyError, match="extra"):
+        rb.extend(extra)
+    rb = _buffer(PackedTensorStorage(50))
+    data = _transitions(4)
+    data["name"] = NonTensorData("x", batch_size=[4])
+    with pytest.raises(TypeError, match="name"):
+        rb.extend(data)
+
+
+def _agent(n=6):
+    from tests.test_modules import group_index, model, obs_spec
+
+    return make_agent(obs_spec(n)["observation"], n, group_index(n, 3), model()), obs_spec(n)
+
+
+def test_collector_policy_draws_what_the_actor_draws():
+    agent, spec = _agent()
+    agent.set_refinement_amplitude(0.3)
+    policy = WarmupPolicy(agent, 0)
+    assert policy._direct() is not None
+    td = spec.rand((5,))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(0)
+        direct = policy(td.clone())
+        torch.manual_seed(0)
+        modules = agent.actor(td.clone())
+    for key in (GROUP_ACTION_KEY, UNIT_ACTION_KEY, EXCITATION_KEY):
+        torch.testing.assert_close(direct[key], modules[key], rtol=0, atol=0)
+    # a deterministic read goes through the modules (TorchRL's deterministic sample of the heads)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        a, b = policy(td.clone()), agent.actor(td.clone())
+    torch.testing.assert_close(a[EXCITATION_KEY], b[EXCITATION_KEY], rtol=0, atol=0)
