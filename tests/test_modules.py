@@ -710,15 +710,29 @@ def test_flat_case_equals_torchrl_sac_in_every_layout(layout):
         torch.testing.assert_close(a, b)
 
 
-def test_fused_layout_is_the_per_sense_networks_in_one_product_per_layer():
-    from sms.modules.encoders import FusedSenseEncoder, MultiEncoder
+@pytest.mark.parametrize("transform", ["symlog", "standardize"])
+def test_fused_layout_is_the_per_sense_networks_in_one_product_per_layer(transform):
+    from sms.modules.encoders import FusedSenseEncoder, MultiEncoder, fit_standardizers
+    from sms.modules.functional import compile_encoder
 
     keys = [("observation", k) for k in "abc"]
     shapes = [torch.Size([5]), torch.Size([2, 3]), torch.Size([3])]
-    cfg = EncoderConfig(hidden_sizes=[8], out_features=4)
+    cfg = EncoderConfig(hidden_sizes=[8], out_features=4, input_transform=transform)
     torch.manual_seed(0)
     fused, per_sense = (cls(keys, shapes, {}, cfg, torch.nn.ReLU) for cls in (FusedSenseEncoder, MultiEncoder))
     xs = [torch.randn(7, 5), torch.randn(7, 2, 3), torch.randn(7, 3)]
+    samples = [3 * torch.randn(50, 5) + 1, torch.randn(50, 2, 3) - 2, 0.1 * torch.randn(50, 3)]
+    # (the fused statistics, fitted on the padded layout, are each sense's own where it has features)
+    fitted = transform == "standardize"
+    assert (fit_standardizers(fused, samples), fit_standardizers(per_sense, samples)) == (
+        (1, 3) if fitted else (0, 0))
+    # the batched plan over two stacked copies (the twin critics) gives each copy the module's output
+    plan, _ = compile_encoder(fused)
+    params = {tuple(k.split(".")): torch.stack([v, v]) for k, v in
+              list(fused.named_parameters()) + list(fused.named_buffers())}
+    stacked, is_stacked = plan(params, 2, xs)
+    assert is_stacked
+    torch.testing.assert_close(stacked, torch.stack([fused(*xs)] * 2))
     with torch.no_grad():  # the per-sense weights, each sense's block of the fused ones
         for i, enc in enumerate(per_sense.encoders):
             for j, lin in enumerate(m for m in enc.modules() if isinstance(m, torch.nn.Linear)):

@@ -131,6 +131,21 @@ class Standardize(nn.Module):
         return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)
 
 
+def transform_at(transform: nn.Module, x: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+    """``transform`` (an input transform of :data:`INPUT_TRANSFORMS`, over a wider layout) applied to the
+    features of that layout at ``slots`` only: every layer is elementwise, and a :class:`Standardize`
+    reads its statistics at ``slots``."""
+    for layer in _flat_layers([transform]):
+        if isinstance(layer, Standardize):
+            x = ((x - layer.mean.index_select(0, slots)) / layer.std.index_select(0, slots)).clamp(-layer.clip,
+                                                                                                  layer.clip)
+        elif isinstance(layer, (Symlog, nn.Identity)):
+            x = layer(x)
+        else:
+            raise TypeError(f"transform_at: {type(layer).__name__} is not an elementwise input transform")
+    return x
+
+
 def _symlog_standardize(n: int) -> nn.Module:
     return nn.Sequential(Symlog(), Standardize(n))
 
@@ -321,6 +336,11 @@ class FusedSenseEncoder(nn.Module):
             index += list(range(offset, offset + n)) + [total] * (self.width - n)
             offset += n
         self.register_buffer("index", torch.tensor(index), persistent=False)
+        # the padded slot of each real feature: the input transform runs on these alone (elementwise, and the
+        # padded slots' zeros would become zeros: symlog(0) = 0, and a fitted z-score has mean 0 there, whose
+        # output the first layer's zero rows ignore either way), 447 features instead of 800 for walk's senses
+        slots = [i * self.width + j for i, n in enumerate(sizes) for j in range(n)]
+        self.register_buffer("slots", torch.tensor(slots), persistent=False)
         self.transform = INPUT_TRANSFORMS[default.input_transform](self.n_senses * self.width)
         self.layers = nn.ParameterList()
         outs = [*default.hidden_sizes, default.out_features]
@@ -342,13 +362,21 @@ class FusedSenseEncoder(nn.Module):
         """(flattened input width, encoding width) of each entry, in key order."""
         return [(f.out_features, self.out_features // self.n_senses) for f in self.flatten]
 
+    def concatenated(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """The entries flattened side by side, unpadded: ``(*batch, sum of widths)``."""
+        xs = [x if f.n_dims == 1 else f(x) for f, x in zip(self.flatten, inputs)]
+        return xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)
+
+    def pad(self, x: torch.Tensor) -> torch.Tensor:
+        """Concatenated features (:meth:`concatenated`) zero-padded, each sense to the widest: ``(*batch, S * width)``."""
+        return F.pad(x, (0, 1)).index_select(-1, self.index)
+
     def padded(self, *inputs: torch.Tensor) -> torch.Tensor:
         """The entries side by side, each zero-padded to the widest: ``(*batch, S * width)``."""
-        xs = [x if f.n_dims == 1 else f(x) for f, x in zip(self.flatten, inputs)]
-        return F.pad(torch.cat(xs, dim=-1), (0, 1)).index_select(-1, self.index)
+        return self.pad(self.concatenated(*inputs))
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        x = self.transform(self.padded(*inputs))
+        x = self.pad(transform_at(self.transform, self.concatenated(*inputs), self.slots))
         batch = x.shape[:-1]
         x = x.reshape(-1, self.n_senses, self.width).transpose(0, 1)  # (S, B, width)
         for j in range(0, len(self.layers), 2):

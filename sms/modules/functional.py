@@ -58,12 +58,15 @@ def _linear(prefix: Key, module: nn.Linear) -> tuple[Plan, set[Key]]:
     return plan, {wk} | ({bk} if has_bias else set())
 
 
-def _standardize(prefix: Key, module: nn.Module) -> tuple[Plan, set[Key]]:
+def _standardize(prefix: Key, module: nn.Module, slots: "Callable[[], Tensor] | None" = None) -> tuple[Plan, set[Key]]:
     mk, sk = prefix + ("mean",), prefix + ("std",)
     clip = module.clip
 
     def plan(p: Params, e: int | None, x: Tensor, stacked: bool) -> tuple[Tensor, bool]:
         mean, std = p[mk], p[sk]
+        if slots is not None:  # (the features at these slots of the statistics' layout)
+            at = slots()
+            mean, std = mean.index_select(-1, at), std.index_select(-1, at)
         if e is not None:
             if not stacked:
                 x, stacked = x.unsqueeze(0), True
@@ -83,8 +86,8 @@ def _stateless(module: nn.Module) -> tuple[Plan, set[Key]]:
     return plan, set()
 
 
-def _sequential(prefix: Key, module: nn.Sequential) -> tuple[Plan, set[Key]]:
-    parts = [compile_module(child, prefix + (name,)) for name, child in module.named_children()]
+def _sequential(prefix: Key, module: nn.Sequential, slots: "Callable[[], Tensor] | None" = None) -> tuple[Plan, set[Key]]:
+    parts = [compile_module(child, prefix + (name,), slots) for name, child in module.named_children()]
     plans = [pl for pl, _ in parts]
     keys = set().union(*(k for _, k in parts)) if parts else set()
 
@@ -102,16 +105,21 @@ def _stateless_types() -> tuple[type, ...]:
     return (nn.Identity, Symlog, _Flatten, *(ACTIVATIONS.get(n) for n in ACTIVATIONS.names()))
 
 
-def compile_module(module: nn.Module, prefix: Key = ()) -> tuple[Plan, set[Key]]:
-    """The plan of one single-input module and the parameter/buffer keys it reads."""
+def compile_module(module: nn.Module, prefix: Key = (), slots: "Callable[[], Tensor] | None" = None
+                   ) -> tuple[Plan, set[Key]]:
+    """The plan of one single-input module and the parameter/buffer keys it reads; ``slots`` (read at each
+    call: the module's buffer, wherever it has moved): an input transform applied to the features at these
+    slots of its layout only (:func:`~sms.modules.encoders.transform_at`)."""
     from sms.modules.encoders import Standardize
 
     if isinstance(module, nn.Linear):
+        if slots is not None:
+            raise Unsupported("a Linear over a subset of its inputs")
         return _linear(prefix, module)
     if isinstance(module, Standardize):
-        return _standardize(prefix, module)
+        return _standardize(prefix, module, slots)
     if isinstance(module, nn.Sequential):
-        return _sequential(prefix, module)
+        return _sequential(prefix, module, slots)
     if isinstance(module, _stateless_types()):
         return _stateless(module)
     raise Unsupported(type(module).__name__)
@@ -158,7 +166,7 @@ def compile_encoder(module: nn.Module, prefix: Key = ()) -> tuple[EncoderPlan, s
 
 def _fused(module: nn.Module, prefix: Key) -> tuple[EncoderPlan, set[Key]]:
     """:class:`~sms.modules.encoders.FusedSenseEncoder`: one batched product per layer over (critic, sense)."""
-    transform, tk = compile_module(module.transform, prefix + ("transform",))
+    transform, tk = compile_module(module.transform, prefix + ("transform",), lambda: module.slots)
     if not isinstance(module.activation, _stateless_types()):
         raise Unsupported(type(module.activation).__name__)
     act = module.activation.forward
@@ -168,7 +176,8 @@ def _fused(module: nn.Module, prefix: Key) -> tuple[EncoderPlan, set[Key]]:
     senses, width, out = module.n_senses, module.width, module.out_features
 
     def fused(p: Params, e: int | None, xs: Sequence[Tensor]) -> tuple[Tensor, bool]:
-        x, stacked = transform(p, e, module.padded(*xs), False)
+        x, stacked = transform(p, e, module.concatenated(*xs), False)
+        x = module.pad(x)
         batch = x.shape[1:-1] if stacked else x.shape[:-1]
         x = x.reshape(-1, senses, width).transpose(0, 1) if not stacked else \
             x.reshape(e, -1, senses, width).transpose(1, 2).reshape(e * senses, -1, width)
@@ -184,7 +193,7 @@ def _fused(module: nn.Module, prefix: Key) -> tuple[EncoderPlan, set[Key]]:
             return x.transpose(0, 1).reshape(*batch, out), False
         return x.view(e, senses, -1, x.shape[-1]).transpose(1, 2).reshape(e, *batch, out), True
 
-    return fused, tk | set(wks) | set(bks) | {prefix + ("index",)}  # (the index: a constant of the module)
+    return fused, tk | set(wks) | set(bks) | {prefix + ("index",), prefix + ("slots",)}  # (constants of the module)
 
 
 def _module_keys(module: nn.Module, prefix: Key) -> set[Key]:
