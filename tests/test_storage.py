@@ -90,3 +90,50 @@ def test_collector_policy_draws_what_the_actor_draws():
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         a, b = policy(td.clone()), agent.actor(td.clone())
     torch.testing.assert_close(a[EXCITATION_KEY], b[EXCITATION_KEY], rtol=0, atol=0)
+
+
+def test_an_update_reads_nothing_back_from_the_device(tmp_path, monkeypatch):
+    """An update (sample, losses, backward, optimiser steps, targets) calls no ``item``/``float``/``bool``/
+    ``tolist``/``cpu`` on a tensor: each would wait for a GPU.  Counted on the CPU with the methods patched."""
+    from tests.test_reliability import TRAIN_TINY, _trainer
+
+    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=60", "optim.actor_delay_frames=0"])
+    tr.run()
+    tr.agent.set_refinement_amplitude(0.1)  # (both heads in the losses)
+    calls = []
+    for name in ("item", "tolist", "cpu", "__bool__", "__float__", "__int__", "numpy"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *a, _name=name, _original=original, **kw):
+            calls.append(_name)
+            return _original(self, *a, **kw)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    losses = tr.update()
+    monkeypatch.undo()
+    assert calls == []
+    assert {"loss_actor", "loss_qvalue", "loss_alpha"} <= set(losses)
+    assert all(isinstance(v, torch.Tensor) for v in losses.values())
+    tr.close()
+
+
+def test_episode_statistics_read_a_host_copy_of_the_scalars(tmp_path):
+    """``_host_view`` (what the trainer hands the episode statistics and the fault tally from a batch that is not
+    on the CPU): the ``next`` entries without observations, giving the statistics the batch itself gives."""
+    from sms.curricula import EpisodeStats
+    from sms.training.loop import _host_view
+    from tests.test_reliability import TRAIN_TINY, _trainer
+
+    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=60"])
+    tr.run()
+    batch = tr.buffer[: len(tr.buffer)]
+    batch["next", "done"][::7] = True  # (episodes ending in the batch)
+    assert _host_view(batch) is batch  # a CPU batch as it is
+    elsewhere = batch.clone().clear_device_()  # (no device: as a batch on a GPU would be, it is copied)
+    host = _host_view(elsewhere)
+    assert host is not elsewhere and host.device == torch.device("cpu")
+    assert ("next", "observation") not in host.keys(True) and ("next", "done") in host.keys(True)
+    a, b = EpisodeStats(relabel=tr.relabel), EpisodeStats(relabel=tr.relabel)
+    assert a.update(batch) == b.update(host) > 0
+    assert a.history == b.history and list(a.ending) == list(b.ending)
+    tr.close()

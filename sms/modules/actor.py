@@ -179,6 +179,10 @@ def _identity_level(a: torch.Tensor) -> torch.Tensor:
 GROUP_ACTIVATIONS = {"clip": _identity_level, "sigmoid": _sigmoid_level}
 
 
+def _read_amplitude(module: "ActionRefinement", incompatible_keys) -> None:
+    module.amplitude_value = float(module.amplitude)  # (a state dict was loaded: once, not per update)
+
+
 class ActionRefinement(TensorDictModuleBase):
     """``excitation_i = clip(a_G[g(i)] * (1 + A * w_i), 0, 1)``, batched, with no loop over units.
 
@@ -206,6 +210,7 @@ class ActionRefinement(TensorDictModuleBase):
         self.register_buffer("group_index", group_index.clone())
         self.register_buffer("amplitude", torch.tensor(0.0))
         self.set_amplitude(amplitude)
+        self.register_load_state_dict_post_hook(_read_amplitude)
 
     @property
     def n_units(self) -> int:
@@ -217,6 +222,17 @@ class ActionRefinement(TensorDictModuleBase):
         if not amplitude >= 0.0:
             raise ValueError(f"refinement amplitude must be >= 0, got {amplitude}")
         self.amplitude.fill_(amplitude)
+        self.amplitude_value = amplitude
+
+    @property
+    def amplitude_value(self) -> float:
+        """``A`` as a Python float, kept beside the buffer (set by :meth:`set_amplitude` and by loading a state
+        dict): the loss reads it every update without waiting for the buffer's device."""
+        return self.__dict__["_amplitude_value"]
+
+    @amplitude_value.setter
+    def amplitude_value(self, value: float) -> None:
+        self.__dict__["_amplitude_value"] = float(value)
 
     def refine_groups(self, group_action: torch.Tensor) -> torch.Tensor:
         """The excitation with ``A = 0`` (the unit head has no effect): ``clip(level(a_G)[g], 0, 1)``."""

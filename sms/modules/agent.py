@@ -53,7 +53,7 @@ class Agent:
 
     @property
     def refinement_amplitude(self) -> float:
-        return float(self.refinement.amplitude)
+        return self.refinement.amplitude_value
 
     def set_refinement_amplitude(self, amplitude: float) -> float:
         """Set A from the stage schedule, capped at :attr:`refinement_max`; returns the A applied."""

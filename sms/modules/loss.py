@@ -269,12 +269,12 @@ class HierarchicalSACLoss(SACLoss):
 
     def unit_active(self) -> bool:
         """Whether the unit head affects the excitation (``A > 0``)."""
-        return bool(self.refinement.amplitude > 0)
+        return self.refinement.amplitude_value > 0.0
 
     def unit_weight(self) -> float:
         """Weight ``u`` of the unit head's entropy in the soft value and the actor loss:
         0 while ``A = 0``, then ``min(1, A / A_max)`` (1 without ``amplitude_max``)."""
-        amplitude = float(self.refinement.amplitude)
+        amplitude = self.refinement.amplitude_value
         if amplitude <= 0.0:
             return 0.0
         if not self.amplitude_max:  # None, or 0 (which never lets A above 0 in an agent)

@@ -125,12 +125,25 @@ class _StageProgress:
     t0: float
     frames0: int
     last_log: int
-    losses: dict[str, float] = dataclasses.field(default_factory=dict)
+    losses: dict[str, Any] = dataclasses.field(default_factory=dict)  # the last update's (tensors on the device)
     stop: bool = False  # the stage ends: its advancement rule is met or the wall-clock budget is spent
 
     def fps(self, frames: int) -> float:
         """Frames per second of this stage so far (``frames``: the experiment's frame count now)."""
         return (frames - self.frames0) / max(1e-9, time.perf_counter() - self.t0)
+
+
+#: what the episode statistics and the fault tally read of a collected batch (:func:`_host_view`)
+_HOST_KEYS = ("next",)
+
+
+def _host_view(data: TensorDictBase) -> TensorDictBase:
+    """The batch's ``next`` entries without the observations, on the CPU (a no-op for a CPU batch): the episode
+    statistics and fault tally read them element by element, which on a GPU would wait for the device at
+    each read; one copy of the few scalars per transition instead."""
+    if data.device is not None and data.device.type == "cpu":
+        return data
+    return data.select(*_HOST_KEYS).exclude(("next", "observation"), ("next", "state")).to("cpu")
 
 
 class Trainer:
@@ -355,7 +368,9 @@ class Trainer:
         losses = self.agent.update(batch, self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm,
                                    critic_only=self.frames < self.cfg.optim.actor_delay_frames)
         self.updates += 1
-        return {k: float(v.mean()) for k, v in losses.items() if v.numel() >= 1}
+        # tensors on the learner's device, read (float) only when a log line is written: no host round trip
+        # in an update (on a GPU, eight float() calls a step would each wait for the device)
+        return {k: v for k, v in losses.items() if v.numel() >= 1}
 
     def run(self) -> dict[str, Any]:
         summary: dict[str, Any] = {}
@@ -476,8 +491,9 @@ class Trainer:
         n = data.numel()
         self.frames += n
         self.stage_frames += n
-        progress.episodes += progress.stats.update(data)
-        self._count_faults(data)
+        host = _host_view(data)  # (one transfer of what the episode statistics read, from a batch on a GPU)
+        progress.episodes += progress.stats.update(host)
+        self._count_faults(host)
         self.buffer.extend(data.reshape(-1))
         if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
             for _ in range(max(1, int(round(cfg.optim.utd_ratio * n)))):
@@ -517,14 +533,16 @@ class Trainer:
         raise TrainingInterrupted(self._signal, path)
 
     def _count_faults(self, data: TensorDictBase) -> None:
-        codes = data.get(("next", "info", "fault")).reshape(-1)
-        for code in codes[codes > 0].tolist():
-            self.fault_counts[FAULTS[int(code) - 1]] += 1
+        codes = data.get(("next", "info", "fault")).reshape(-1).long()
+        tally = torch.bincount(codes.clamp(0, len(FAULTS)), minlength=len(FAULTS) + 1)[1:]
+        for reason, count in zip(FAULTS, tally.tolist()):
+            if count:
+                self.fault_counts[reason] += count
 
     def _log(self, data, losses: dict[str, float], stats: EpisodeStats, fps: float) -> None:
         row: dict[str, float] = {"frames": float(self.frames), "stage": float(self.stage_no), "fps": fps,
                                  "updates": float(self.updates)}
-        row.update({k: v for k, v in losses.items()})
+        row.update({k: float(v.float().mean()) if isinstance(v, torch.Tensor) else float(v) for k, v in losses.items()})
         for metric in ("return", "length", "success", "tracking_error"):
             v = stats.mean(metric, 20)
             if v is not None:
