@@ -4,7 +4,9 @@
 Builds the task's :class:`~sms.training.Trainer` as ``python -m sms.train`` does (``--preset cpu``: the
 ``+experiment=cpu`` learner; any further Hydra overrides after ``--``), trains ``--frames`` frames of one stage
 in a scratch run directory (the first ``--warmup`` frames are not counted: env construction, the first
-updates), and times each part of every batch with the thread's CPU clock, by wrapping the methods that do it:
+updates), and times each part of every batch with the thread's CPU clock, by wrapping the methods that do it
+(the total, ``cpu_s``, is the process's CPU time: ``other_threads_cpu_s`` of it ran on other threads, such as
+MuJoCo Warp's CPU kernels, and is in no part's share):
 
 * ``update``: :meth:`Trainer.update` (``sample``: the replay buffer's ``sample`` with its relabelling;
   ``learn``: the agent's losses, backward, optimiser steps and target update; ``actor_forward`` is not apart);
@@ -98,7 +100,7 @@ def measure(task: str, body: str | None, frames: int, warmup: int, stage: int, p
             if not clock.on and trainer.frames + data.numel() > warmup:
                 clock.on = True  # (from the batch after the warm-up)
                 counted.update(frames=trainer.frames, updates0=trainer.updates, t0=time.thread_time(),
-                               wall0=time.perf_counter())
+                               p0=time.process_time(), wall0=time.perf_counter())
                 clock.seconds.clear()
             t0 = time.thread_time()
             try:
@@ -111,19 +113,21 @@ def measure(task: str, body: str | None, frames: int, warmup: int, stage: int, p
             trainer.run()
         finally:
             trainer.close()
-        cpu = time.thread_time() - counted["t0"]
+        thread_cpu = time.thread_time() - counted["t0"]
+        cpu = time.process_time() - counted["p0"]  # (every thread: MuJoCo Warp's CPU kernels run on others)
         wall = time.perf_counter() - counted["wall0"]
         n = trainer.frames - counted["frames"]
         updates = trainer.updates - counted["updates0"]
     s = clock.seconds
-    collect = max(0.0, cpu - s["learn_call"] - s["report"])
+    collect = max(0.0, thread_cpu - s["learn_call"] - s["report"])
     parts = {
         "update": s["update"], "sample": s["sample"], "learn": s["learn"], "extend": s["extend"],
         "collect": collect, "env_step": s["env_step"], "physics": s["physics"],
         "other": max(0.0, s["learn_call"] - s["update"] - s["extend"]) + s["report"],
     }
     return {"figure": "train_profile", "task": task, "body": body or "default", "preset": preset or "none",
-            "stage": stage, "frames": n, "updates": updates, "cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
+            "stage": stage, "frames": n, "updates": updates, "cpu_s": round(cpu, 3),
+            "other_threads_cpu_s": round(max(0.0, cpu - thread_cpu), 3), "wall_s": round(wall, 3),
             "frames_per_cpu_s": round(n / max(cpu, 1e-9), 2), "frames_per_s": round(n / max(wall, 1e-9), 2),
             "share": {k: round(v / max(cpu, 1e-9), 4) for k, v in parts.items()}}
 
