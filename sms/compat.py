@@ -10,7 +10,8 @@ each one does, so that a library upgrade that moves a field breaks one test that
   :func:`reset_next_step`, :func:`set_reset_next_step` (episode snapshots);
 * a composer environment's time limit: :func:`time_limit`;
 * ``TensorDict._new_unsafe``: :func:`new_tensordict`, a tensordict built without
-  re-validating entries the caller made itself (the env's step: ~25 us on ``walk``);
+  re-validating entries the caller made itself (the env's step: ~25 us on ``walk``; the replay
+  storage's unpacking of a sampled batch, :mod:`sms.training.storage`);
 * the write cursor of a replay buffer's writer (through its public ``state_dict``,
   whose key is private): :func:`writer_cursor`, :func:`set_writer_cursor` (only to read
   checkpoints written before :mod:`sms.training.checkpoint` saved the writer with its own ``dumps``).
@@ -56,8 +57,9 @@ def time_limit(env) -> float:
 
 
 # ---------------------------------------------------------------- tensordict
-def new_tensordict(groups: Mapping[str, Any], device) -> TensorDict:
-    """A tensordict of batch size () from nested dicts of tensors that the caller made itself.
+def new_tensordict(groups: Mapping[str, Any], device, batch_size=()) -> TensorDict:
+    """A tensordict of ``batch_size`` (default ``()``) from nested dicts of tensors that the caller made itself
+    (every tensor already of that batch size and on ``device``).
 
     ``TensorDict._new_unsafe`` skips the per-entry checks of the constructor (batch size,
     device, nested conversion); the public constructor where a tensordict version lacks it
@@ -66,10 +68,13 @@ def new_tensordict(groups: Mapping[str, Any], device) -> TensorDict:
     new = getattr(TensorDict, "_new_unsafe", None)
     dev = torch.device(device) if device is not None else None
     if new is None or (dev is not None and dev.type != "cpu"):
-        return TensorDict(groups, batch_size=(), device=device)
-    batch = torch.Size(())
-    return new({k: new(v, batch_size=batch, device=dev) if isinstance(v, dict) else v for k, v in groups.items()},
-               batch_size=batch, device=dev)
+        return TensorDict(groups, batch_size=batch_size, device=device)
+    batch = torch.Size(batch_size)
+
+    def build(tree: Mapping[str, Any]) -> TensorDict:
+        return new({k: build(v) if isinstance(v, dict) else v for k, v in tree.items()}, batch_size=batch, device=dev)
+
+    return build(groups)
 
 
 # -------------------------------------------------------------------- torchrl

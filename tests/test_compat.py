@@ -55,6 +55,12 @@ def test_new_tensordict_equals_the_public_constructor():
     assert set(fast.keys(True, True)) == set(slow.keys(True, True))
     assert (fast == slow).all()
     assert fast.device == torch.device("cpu") and fast["nested"].batch_size == torch.Size(())
+    # a batch size, two levels of nesting (the replay storage's unpacked batches)
+    groups = {"a": torch.ones(4, 3), "next": {"b": torch.zeros(4), "inputs": {"c": torch.ones(4, 1, 2)}}}
+    fast = compat.new_tensordict(groups, "cpu", (4,))
+    slow = TensorDict(groups, batch_size=(4,), device="cpu")
+    assert fast["next", "inputs"].batch_size == slow["next", "inputs"].batch_size == torch.Size([4])
+    assert set(fast.keys(True, True)) == set(slow.keys(True, True)) and (fast == slow).all()
 
 
 def test_writer_cursor_round_trip():

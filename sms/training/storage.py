@@ -28,6 +28,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase, is_tensor_collection
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage
 
+from sms.compat import new_tensordict
+
 
 def _is_leaf(cls: type) -> bool:
     # every entry but a nested tensordict is a leaf, a non-tensor one too (so that it is refused, not dropped)
@@ -87,7 +89,7 @@ class Layout:
                 for name in e.key[:-1]:
                     node = node.setdefault(name, {})
                 node[e.key[-1]] = part.view((*batch, *e.shape))
-        return TensorDict(tree, batch_size=batch, device=packed.device)
+        return new_tensordict(tree, packed.device, batch)  # (views of the blocks: no entry to re-check)
 
 
 class _Packed:
