@@ -178,6 +178,9 @@ class TrainConfig:
     name: str = "default"  # experiment name: the run directory is runs/<task>/<name>
     run_dir: Optional[str] = None  # explicit run directory (overrides runs/<task>/<name>)
     init_from: Optional[str] = None  # zoo:<task>/<name>: start from a zoo entry's networks and temperatures
+    # a run directory that holds a run continues it; with a key changed that changes the learning, `auto` refuses
+    # (one line naming the keys), `force` continues with the change (recorded in config_changes.jsonl)
+    resume: str = "auto"
     body: BodyConfig = field(default_factory=BodyConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -231,6 +234,7 @@ def validate(cfg: TrainConfig) -> None:
     """Reject impossible values (a zero or negative budget, a batch larger than the buffer...) with one line."""
     checks: list[tuple[str, Any, bool, str]] = [
         ("seed", cfg.seed, cfg.seed >= 0, "0 or more"),
+        ("resume", cfg.resume, cfg.resume in ("auto", "force"), "auto or force"),
         ("device", cfg.device, _device_available(cfg.device),
          "cpu, or cuda / cuda:N when this machine has a CUDA GPU (torch.cuda.is_available())"),
         ("device", cfg.device, cfg.collector.backend != "distributed" or str(cfg.device) == "cpu",

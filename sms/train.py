@@ -190,10 +190,15 @@ def check_config(argv: list[str]) -> list[Path]:
 
         check_init_from(typed)  # (init_from=zoo:...: the entry exists and fits this run's task, body and networks)
         hydra_dir = Path(OmegaConf.select(cfg, "hydra.run.dir"))
+        explicit = next((a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("run_dir=")), None)
+        run_dir = Path(explicit) if explicit else hydra_dir
+        plain = OmegaConf.to_container(cfg, resolve=False)
+        plain.pop("hydra", None)
+        plain = OmegaConf.to_container(OmegaConf.create(plain), resolve=True)
     except (HydraException, OmegaConfBaseException, *_bad_input_types()) as e:
         cli_error(_one_line(e) + _valid_keys_hint(e))
-    explicit = next((a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("run_dir=")), None)
-    return [Path(explicit)] if explicit else [hydra_dir]
+    check_resume(run_dir, plain, typed.resume)  # (a changed key of an existing run: refused before anything runs)
+    return [run_dir]
 
 
 def quiet_console() -> None:
@@ -224,14 +229,15 @@ def _flat(node, prefix: str = "") -> dict:
     return {prefix[:-1]: node}
 
 
-def record_config_changes(run_dir: Path, new: dict) -> dict:
-    """When ``run_dir`` already holds a run whose ``config.yaml`` differs from ``new`` (a command re-run with a
-    changed learning rate or reward weight continues that run): say so in one warning naming every changed key,
-    and append ``{"time", "changed": {key: [old, new]}}`` to ``config_changes.jsonl`` before config.yaml is
-    overwritten, so the run's history keeps what it trained with.  Returns the changes."""
-    import json
-    import time
+#: keys a continued run may change without ``resume=force``: budgets, bookkeeping and where it runs, none of which
+#: changes what a frame teaches (``collector.total_frames``: "run the same command with a larger budget")
+FREE_TO_CHANGE = ("stage", "collector.total_frames", "collector.max_seconds", "logger.", "checkpoint.interval",
+                  "checkpoint.keep", "threads", "device", "run_dir", "name", "resume", "hydra.")
 
+
+def _config_changes(run_dir: Path, new: dict) -> dict:
+    """``{key: [old, new]}`` of every key in which ``new`` differs from the run in ``run_dir`` (its
+    ``config.yaml``; ``{}`` when it holds no run yet: no config or no checkpoints)."""
     from omegaconf import OmegaConf
 
     path = run_dir / "config.yaml"
@@ -242,8 +248,34 @@ def record_config_changes(run_dir: Path, new: dict) -> dict:
     except Exception:  # noqa: BLE001 - an unreadable old config is replaced, as before
         return {}
     fresh = _flat(new)
-    changed = {k: [old.get(k), fresh.get(k)] for k in sorted(set(old) | set(fresh))
-               if old.get(k) != fresh.get(k) and not k.startswith("hydra.")}
+    return {k: [old.get(k), fresh.get(k)] for k in sorted(set(old) | set(fresh))
+            if old.get(k) != fresh.get(k) and not k.startswith("hydra.")}
+
+
+def check_resume(run_dir: Path, new: dict, resume: str) -> None:
+    """Refuse (one line, exit 2) to continue the run in ``run_dir`` with a changed key that changes the learning
+    (any key but :data:`FREE_TO_CHANGE`'s) unless ``resume`` is ``force``."""
+    if resume == "force":
+        return
+    changed = {k: v for k, v in _config_changes(run_dir, new).items()
+               if k not in ("run_dir", "name", "resume") and not any(
+                   k == f or (f.endswith(".") and k.startswith(f)) for f in FREE_TO_CHANGE)}
+    if changed:
+        shown = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in list(changed.items())[:6])
+        more = f" (+{len(changed) - 6} more)" if len(changed) > 6 else ""
+        cli_error(f"{run_dir} holds a run trained with other keys ({shown}{more}); name=<new name> (or another "
+                  f"run_dir=) starts a new run, resume=force continues this one with the change")
+
+
+def record_config_changes(run_dir: Path, new: dict) -> dict:
+    """When ``run_dir`` already holds a run whose ``config.yaml`` differs from ``new`` (a command re-run with a
+    changed learning rate or reward weight continues that run): say so in one warning naming every changed key,
+    and append ``{"time", "changed": {key: [old, new]}}`` to ``config_changes.jsonl`` before config.yaml is
+    overwritten, so the run's history keeps what it trained with.  Returns the changes."""
+    import json
+    import time
+
+    changed = {k: v for k, v in _config_changes(run_dir, new).items() if k not in ("run_dir", "resume")}
     if changed:
         shown = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in list(changed.items())[:8])
         more = f" (+{len(changed) - 8} more)" if len(changed) > 8 else ""

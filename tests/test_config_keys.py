@@ -272,9 +272,10 @@ def test_keys_without_a_task_are_refused_instead_of_running_the_quickstart(tmp_p
     assert not any(tmp_path.iterdir())
 
 
-def test_rerunning_a_run_directory_with_changed_keys_records_them_before_overwriting_its_config(tmp_path):
-    """The same run directory with a changed learning rate continues the run (as documented) but no longer
-    silently: config_changes.jsonl keeps each changed key's old and new value, and a warning names them."""
+def test_rerunning_a_run_directory_with_changed_keys_refuses_unless_forced_and_records_them(tmp_path):
+    """The same run directory with a changed learning rate no longer continues silently: it is refused in one
+    line (exit 2) naming the key and the ways out, the run untouched; ``resume=force`` continues it, and
+    config_changes.jsonl keeps each changed key's old and new value.  A larger budget alone continues."""
     import json
 
     from sms.train import main
@@ -283,10 +284,19 @@ def test_rerunning_a_run_directory_with_changed_keys_records_them_before_overwri
     base = [*TINY, "+stage=1", f"run_dir={run}", "collector.total_frames=40", "checkpoint.interval=1000"]
     main(base)
     assert not (run / "config_changes.jsonl").exists()
-    main([*base, "optim.lr=1e-3", "collector.total_frames=60"])
+    before = (run / "config.yaml").read_text()
+    r = subprocess.run([sys.executable, "-m", "sms.train", *base, "optim.lr=1e-3"], capture_output=True,
+                       text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "optim.lr: 0.0003 -> 0.001" in lines[0] and "resume=force" in lines[0] and "name=" in lines[0]
+    assert (run / "config.yaml").read_text() == before and not (run / "config_changes.jsonl").exists()
+    main([*base, "collector.total_frames=60"])  # a budget is free to change: continued (and recorded)
+    main([*base, "optim.lr=1e-3", "collector.total_frames=80", "resume=force"])
     changes = [json.loads(line) for line in (run / "config_changes.jsonl").read_text().splitlines()]
-    assert len(changes) == 1
-    assert changes[0]["changed"]["optim.lr"] == [3e-4, 1e-3]
-    assert changes[0]["changed"]["collector.total_frames"] == [40, 60]
-    assert "optim.batch_size" not in changes[0]["changed"]
+    assert len(changes) == 2
+    assert changes[0]["changed"] == {"collector.total_frames": [40, 60]}
+    assert changes[1]["changed"]["optim.lr"] == [3e-4, 1e-3]
+    assert changes[1]["changed"]["collector.total_frames"] == [60, 80]
+    assert "optim.batch_size" not in changes[1]["changed"] and "resume" not in changes[1]["changed"]
     assert "lr: 0.001" in (run / "config.yaml").read_text()

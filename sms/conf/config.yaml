@@ -20,6 +20,9 @@ run_dir: ${hydra:runtime.output_dir}  # where config, logs, checkpoints and repl
 init_from: null      # zoo:<task>/<name> (python -m sms.zoo list): a new run starts from that entry's networks and
                      # temperatures with an empty buffer, and records it as its parent (a run directory that has a
                      # checkpoint continues that instead); the entry's task and body must be this run's
+resume: auto         # a run directory holding a run continues it; a changed key that changes the learning (not a
+                     # budget, logger, checkpoint interval, threads or device) is refused in one line unless `force`,
+                     # which continues with the change and records it in the run's config_changes.jsonl
 
 env:
   num_envs: 1        # environments per collector (a ParallelEnv above 1; composer backend)
