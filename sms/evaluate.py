@@ -97,8 +97,27 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
     return result
 
 
-def load_trained(run_dir: Path, stage: int | None = None):
-    """(trainer config, agent, env) from a run directory's resolved config and latest checkpoint."""
+def chosen_checkpoint(run_dir: Path, name: str) -> Path:
+    """Checkpoint ``name`` (``ckpt-<frames>``, or a path) of ``run_dir``, verified; one line and exit 2 (naming
+    the run's checkpoints) when it is not one of them or does not verify."""
+    from sms.training.checkpoint import checkpoint_dirs, validate_checkpoint
+
+    have = checkpoint_dirs(run_dir)
+    path = Path(name)
+    chosen = next((c for c in have if c.name == path.name and (len(path.parts) == 1 or c.resolve() == path.resolve())),
+                  None)
+    if chosen is None:
+        cli_error(f"checkpoint={name} is not a checkpoint of {run_dir}; valid choices: "
+                  f"{', '.join(c.name for c in have) or 'none (the run has no checkpoint)'}")
+    reason = validate_checkpoint(chosen)
+    if reason is not None:
+        cli_error(f"checkpoint {chosen} is unusable: {reason}")
+    return chosen
+
+
+def load_trained(run_dir: Path, stage: int | None = None, checkpoint: str | None = None):
+    """(trainer config, agent, env) from a run directory's resolved config and its latest checkpoint (or
+    ``checkpoint``, a name such as ``ckpt-131150``: :func:`chosen_checkpoint`)."""
     from omegaconf import OmegaConf
 
     from sms.config import to_typed
@@ -109,7 +128,7 @@ def load_trained(run_dir: Path, stage: int | None = None):
     if not cfg_path.is_file():
         cli_error(f"{run_dir} is not a run directory (no config.yaml)")
     cfg = to_typed(OmegaConf.load(cfg_path))
-    ck = latest_checkpoint(run_dir)
+    ck = chosen_checkpoint(run_dir, checkpoint) if checkpoint is not None else latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
     try:
@@ -157,11 +176,12 @@ def build_policy(cfg, loss_state: dict, number: int, stage_frames: int, source: 
     return cfg, agent, env
 
 
-_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body", "deterministic")
+_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body", "deterministic",
+         "checkpoint")
 #: the video formats ``write_video`` writes (MP4 through OpenCV, GIF through imageio)
 VIDEO_SUFFIXES = (".mp4", ".gif")
 USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  [episodes=20] [stage=N] [out=DIR]
-                              [video=PATH|none] [threads=1] [deterministic=true|false]
+                              [video=PATH|none] [threads=1] [deterministic=true|false] [checkpoint=ckpt-N]
        python -m sms.evaluate +task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
                               [video=PATH|none] [threads=1] [+task.options.NAME=VALUE ...]
 
@@ -180,6 +200,7 @@ USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  
   threads   torch threads of this process (default 1)
   deterministic  true (default): the mode of the trained policy; false: actions sampled from it (seeded: the
             same episodes each time)
+  checkpoint  which checkpoint of run_dir (ckpt-<frames>, as in RUN_DIR/checkpoints; default: the latest usable)
   +task.options.NAME=VALUE  a task option of the replayed task (policy=reference only; YAML values)"""
 
 #: the baseline policies of ``policy=``: each unit's excitation from the batch shape and unit count
@@ -205,6 +226,7 @@ class Request:
     options: dict[str, str]
     zoo: str | None = None  # a zoo entry (<task>/<name>) instead of run_dir
     deterministic: bool = True  # the policy's mode (else sampled actions)
+    checkpoint: str | None = None  # a checkpoint of run_dir by name (None: the latest usable)
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -343,8 +365,13 @@ def parse(argv: list[str]) -> Request:
         cli_error(f"deterministic must be true or false, got {args['deterministic']!r}")
     if det == "false" and policy != "trained":
         cli_error(f"deterministic=false applies to a trained policy only, not policy={policy}")
+    checkpoint = args.get("checkpoint")
+    if checkpoint is not None:
+        if run_dir is None:
+            cli_error("checkpoint= names a checkpoint of run_dir (a zoo entry or a baseline has none)")
+        chosen_checkpoint(run_dir, checkpoint)  # (checked now: one line naming the run's checkpoints)
     return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options,
-                   zoo=zoo_name if policy == "trained" else None, deterministic=det == "true")
+                   zoo=zoo_name if policy == "trained" else None, deterministic=det == "true", checkpoint=checkpoint)
 
 
 def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[str, Any]:
@@ -375,15 +402,20 @@ def run_trained(req: Request) -> dict[str, Any]:
         _, agent, env = load_entry(req.zoo, req.stage)
         title = f"zoo {req.zoo}"
     else:
-        _, agent, env = load_trained(req.run_dir, req.stage)
-        title = req.run_dir.name
+        _, agent, env = load_trained(req.run_dir, req.stage, req.checkpoint)
+        title = req.run_dir.name + (f" {req.checkpoint}" if req.checkpoint else "")
     has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
     torch.manual_seed(10_000)  # (deterministic=false samples the same actions every time)
     mode = "deterministic" if req.deterministic else "stochastic"
     result = _report(agent.actor, env, req, f"{title}: {req.episodes} {mode} episodes",
                      render_episodes=1 if has_report else 3)
     result = {"deterministic": req.deterministic, **result}
-    return {"zoo": req.zoo, **result} if req.zoo is not None else result
+    if req.zoo is not None:
+        return {"zoo": req.zoo, **result}
+    from sms.training import latest_checkpoint
+
+    chosen = chosen_checkpoint(req.run_dir, req.checkpoint) if req.checkpoint else latest_checkpoint(req.run_dir)
+    return {"checkpoint": chosen.name, **result}
 
 
 def run_baseline(req: Request) -> dict[str, Any]:

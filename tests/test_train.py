@@ -257,3 +257,28 @@ def test_actor_delay_frames_updates_only_the_critics_until_then(tmp_path):
         assert any(k.startswith("qvalue_network_params") for k in moved)
         assert any(k.startswith("actor_network_params") for k in moved) == actor_moves, delay
         assert ("log_alpha" in " ".join(moved)) == actor_moves, delay
+
+
+def test_evaluate_any_saved_checkpoint_of_a_run(tmp_path):
+    """``checkpoint=ckpt-<frames>`` evaluates that checkpoint instead of the latest (its weights: the untrained one
+    differs from the trained one); an unknown name is one line naming the run's checkpoints, exit 2."""
+    import sms.evaluate
+    from sms.train import main
+
+    run = tmp_path / "run"
+    main([*TINY, "+stage=1", f"run_dir={run}", "collector.total_frames=120", "checkpoint.interval=40",
+          "checkpoint.keep=3", "collector.init_random_frames=40"])
+    names = [c.name for c in sorted((run / "checkpoints").iterdir())]
+    assert "ckpt-40" in names and "ckpt-120" in names
+    results = {}
+    for which in ("ckpt-40", None):
+        out = tmp_path / f"eval-{which}"
+        sms.evaluate.main([f"run_dir={run}", "episodes=1", f"out={out}", "video=none",
+                           *([f"checkpoint={which}"] if which else [])])
+        results[which] = json.loads((out / "metrics.json").read_text())
+    assert results["ckpt-40"]["checkpoint"] == "ckpt-40" and results[None]["checkpoint"] == "ckpt-120"
+    assert results["ckpt-40"]["return"] != results[None]["return"]  # (40 frames: no update yet; 120: 40 updates)
+    res = subprocess.run([sys.executable, "-m", "sms.evaluate", f"run_dir={run}", "checkpoint=ckpt-7"],
+                         capture_output=True, text=True, timeout=300, env=dict(os.environ, MUJOCO_GL="egl"))
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and "valid choices" in lines[0] and "ckpt-120" in lines[0], res.stderr
