@@ -378,3 +378,20 @@ def test_device_check_fails_loudly_on_a_missing_dependency_and_says_no_gpu_other
                                                    "OUT": str(tmp_path / "o")}, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "no CUDA GPU" in r.stdout, (r.stdout, r.stderr)
+
+
+def test_train_profile_splits_a_training_steps_cpu_time_into_its_parts(capsys):
+    from bench import train_profile
+
+    figs = figures(capsys, train_profile.main, [
+        "--task", "reach", "--frames", "60", "--warmup", "40", "--", "collector.init_random_frames=20",
+        "collector.frames_per_batch=20", "optim.batch_size=16", "model.actor.trunk_size=32",
+        "model.critic.hidden_sizes=[32,32]", "model.encoder.hidden_sizes=[16]", "model.encoder.out_features=16"])
+    f = figs["train_profile"]
+    assert f["frames"] == 60 and f["updates"] > 0 and f["cpu_s"] > 0
+    share = f["share"]
+    assert all(0.0 <= v <= 1.0 for v in share.values())
+    # the parts of the whole step, and the parts of the parts
+    assert 0.9 < share["update"] + share["extend"] + share["collect"] + share["other"] <= 1.0 + 1e-3
+    assert share["sample"] + share["learn"] <= share["update"] + 1e-3
+    assert 0.0 < share["physics"] <= share["env_step"] <= share["collect"] + 1e-3
