@@ -23,7 +23,7 @@ stages:
                   initiation_time: 1.0, initiation_phase: 0.2}
     # start where stage 1 ended, in the quiet stance, still, with its tone, and walk into the clip over 1 s (a gait
     # initiation, from the left foot's mid-swing): from the clip's moving start at a random phase, every episode of
-    # the stand policy's continuation ended by tracking within 1.1 s (117,450 frames; RESULTS.md "walk")
+    # the stand policy's continuation ended by tracking within 1.1 s (117,450 frames; RESULTS.md appendix "walk")
     switches: {gait_initiation: true, static_activation: true, postural_tone: true}
     refinement: {start: 0.0, max: 0.25, ramp_start: 0, ramp_frames: 100000}
     advance: {frames: 1000000, metric: success, threshold: 0.8, window: 50}

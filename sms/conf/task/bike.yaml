@@ -19,7 +19,7 @@ collector:
   init_random_frames: 0      # no random excitations: the first data is the resting policy on the postural tone
   frames_per_batch: 50       # frames between update rounds (a quarter of a 4 s episode)
 
-# Start from rest and let the critics learn before the actor moves, as walk (issue 21, RESULTS.md "bike"): with
+# Start from rest and let the critics learn before the actor moves, as walk (issue 21, RESULTS.md appendix "bike"): with
 # 5,000 random frames and no critic-only phase the policy co-contracted (effort 0.3-0.55) and did worse than
 # exciting nothing (stage 1: 64 steps against 178); with these, 190-196 training steps of 200 at 24-26k frames,
 # 70-80 % of the episodes at the time limit.

@@ -15,7 +15,7 @@ collector:
   init_random_frames: 0      # no random excitations: the first data is the resting policy on stage 1's postural tone
   frames_per_batch: 50       # frames collected between rounds of updates
 
-# Start from rest and let the critics learn before the actor moves (issue 21, RESULTS.md "walk"): with the
+# Start from rest and let the critics learn before the actor moves (issue 21; RESULTS.md "walk" and its appendix): with the
 # default start (median group action 0, pre-tanh std 1, alpha 0.1, 2,000 random frames) the actor left its
 # initialisation within a few hundred updates of an untrained critic and co-contracted (effort 0.15-0.37,
 # episodes 50-75 steps after 33-55k frames); with these, 125-133 steps at 31-35k frames, effort 0.002-0.05
