@@ -137,3 +137,35 @@ def test_episode_statistics_read_a_host_copy_of_the_scalars(tmp_path):
     assert a.update(batch) == b.update(host) > 0
     assert a.history == b.history and list(a.ending) == list(b.ending)
     tr.close()
+
+
+def test_the_buffer_size_is_checked_against_the_free_memory_before_any_work(tmp_path, monkeypatch):
+    """The trainer's estimate of a transition's bytes is what the packed storage then stores; an in-memory capacity
+    over 80 % of the free memory is refused in one line naming the sizes that fit and the memmap (exit 2 from
+    ``sms.train``, nothing left behind); a memmap is not refused."""
+    import sms.training.storage as storage
+    from sms.train import main
+    from tests.test_reliability import TRAIN_TINY, _trainer
+
+    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=40"])
+    tr.run()
+    blocks = tr.buffer.storage._storage
+    stored = sum(blocks.get(k)[0].numel() * blocks.get(k).element_size() for k in blocks.keys())
+    assert 0.97 * stored <= tr.transition_bytes <= stored  # (the collector's few entries are not estimated)
+    tr.close()
+    monkeypatch.setattr(storage, "free_bytes", lambda device: 10 * tr.transition_bytes * 100)  # room for 800
+    monkeypatch.setattr("sms.training.loop.free_bytes", storage.free_bytes)
+    with pytest.raises(ValueError, match=r"replay_buffer.size <= 800, or replay_buffer.device=null"):
+        _trainer(tmp_path / "big", [*TRAIN_TINY, "replay_buffer.device=cpu", "replay_buffer.size=2000"])
+    assert _trainer(tmp_path / "fits", [*TRAIN_TINY, "replay_buffer.device=cpu", "replay_buffer.size=800"])
+    assert _trainer(tmp_path / "memmap", [*TRAIN_TINY, "replay_buffer.size=2000"])  # (on disk: not refused)
+    import os
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "sms.train", "+task=reach", *TRAIN_TINY, "replay_buffer.device=cpu",
+                        "replay_buffer.size=1000000000", f"run_dir={tmp_path / 'cli'}"], capture_output=True, text=True,
+                       env={**os.environ, "MUJOCO_GL": "egl"}, timeout=600)
+    err = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
+    assert r.returncode == 2 and len(err) == 1 and "do not fit" in err[0], r.stderr
+    assert not (tmp_path / "cli").exists()

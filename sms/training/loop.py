@@ -54,6 +54,7 @@ from sms.config import TrainConfig
 from sms.curricula import Curriculum, EpisodeStats, RewardRelabel, Stage, should_advance, stage_numbers
 from sms.envs.torchrl import FAULTS
 from sms.training.backends import COLLECTORS, make_logger
+from sms.training.storage import check_buffer_fits, free_bytes, transition_bytes
 from sms.training.build import (_uses_standardize, calibration_samples, make_agent, make_environment, make_grouping,
                                 make_replay_buffer, make_visual_encoder, set_threads)
 from sms.training.checkpoint import (checkpoint_dirs, latest_checkpoint, load_buffer, missing_reward_inputs,
@@ -186,7 +187,15 @@ class Trainer:
         # kernel with the current stage's constraints (defaults, task options, then the stage's overrides)
         self.reward_kernel = probe.task.kernel
         self.base_constraints = dict(probe.task.base_constraints)
+        n_units = int(self.grouping.group_index.numel())
+        self.transition_bytes = transition_bytes(probe, n_units if cfg.model.actor.name == "flat" else self.grouping.k,
+                                                 n_units)
         probe.close()
+        rb = cfg.replay_buffer  # (an in-memory capacity that cannot fit is refused before any work)
+        warning = check_buffer_fits(rb.size, rb.device, self.transition_bytes,
+                                    free_bytes(rb.device) if rb.device is not None else None, self.run_dir)
+        if warning:
+            log.warning(warning)
         self.optimizers = self.agent.optimizers(lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
         first = curriculum.stage(self.stages[0])
         self.relabel = RewardRelabel(self._weights(first), kernel=self.reward_kernel, params=self._constraints(first))

@@ -125,3 +125,56 @@ class PackedMemmapStorage(_Packed, LazyMemmapStorage):
 
 class PackedTensorStorage(_Packed, LazyTensorStorage):
     """``LazyTensorStorage`` of packed rows (module docstring): one in-memory tensor per dtype."""
+
+
+# ------------------------------------------------------------------ sizing
+def transition_bytes(env, n_groups: int, n_units: int) -> int:
+    """Bytes of one stored transition of ``env`` (a TorchRL env; batched ones per world): every entry of its fake
+    step (observations, state, reward inputs and terms, flags, the excitation; each again under ``next``), plus
+    the policy's group and unit actions; the collector's few bookkeeping entries are left out (8-16 bytes)."""
+    fake = env.fake_tensordict()
+    per_world = max(1, fake.batch_size.numel())
+    total = sum(v.element_size() * v.numel() for v in fake.values(True, True) if isinstance(v, torch.Tensor))
+    return int(total // per_world) + 4 * (int(n_groups) + int(n_units))
+
+
+def free_bytes(device: str | torch.device) -> int | None:
+    """Memory free for a new tensor on ``device``: a CUDA device's free memory, or the host's available memory
+    (``MemAvailable`` of ``/proc/meminfo``); ``None`` where it cannot be read."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    if device.type != "cpu":
+        return None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def check_buffer_fits(size: int, device: str | None, row_bytes: int, free: int | None, scratch_dir=None) -> str | None:
+    """Refuse (``ValueError``, one line naming the valid sizes and the way out) an in-memory buffer whose
+    capacity, which TorchRL's storage allocates at its first write, would take more than 80 % of the free
+    memory ``free`` of ``device``; for a memmap (``device`` None) return a warning when the full file would not
+    fit on its disk (it is sparse: it grows as the buffer fills), else None."""
+    need = int(size) * int(row_bytes)
+    if device is None:
+        if scratch_dir is None:
+            return None
+        import shutil
+
+        disk = shutil.disk_usage(scratch_dir).free
+        if need > disk:
+            return (f"a full replay buffer (replay_buffer.size={size} x {row_bytes:,} bytes = {need / 1e9:.1f} GB) "
+                    f"would not fit on the {disk / 1e9:.1f} GB free under {scratch_dir}; it fills as it trains")
+        return None
+    if free is None or need <= 0.8 * free:
+        return None
+    fits = max(1, int(0.8 * free) // max(1, row_bytes))
+    raise ValueError(f"replay_buffer.size={size} transitions of {row_bytes:,} bytes ({need / 1e9:.1f} GB) do not fit "
+                     f"in 80 % of the {free / 1e9:.1f} GB free on {device}; valid choices: replay_buffer.size <= {fits}, "
+                     f"or replay_buffer.device=null (a memmap on disk)")
