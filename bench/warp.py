@@ -38,12 +38,32 @@ SCENES = {  # task -> (body, options)
 NO_END = {"walk": WALK_NO_END}
 
 
-def _rate(fn, steps: int) -> float:
+def _rate(fn, steps: int, sync=None) -> float:
+    """Calls of ``fn`` per second; ``sync`` (the device's synchronise) before the clock starts and before it
+    stops, so that a GPU's queued kernels count (without it a CUDA figure is the rate of enqueueing)."""
     fn()  # warm-up (compiles on the first call of a scene)
+    if sync is not None:
+        sync()
     t = time.perf_counter()
     for _ in range(steps):
         fn()
+    if sync is not None:
+        sync()
     return steps / (time.perf_counter() - t)
+
+
+def device_sync(device: str):
+    """The synchronise of warp ``device`` (and torch's, whose tensors the env steps), or None on a CPU."""
+    if not str(device).startswith("cuda"):
+        return None
+    import torch
+    import warp as wp
+
+    def sync():
+        wp.synchronize_device(device)
+        torch.cuda.synchronize(device)
+
+    return sync
 
 
 def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]:
@@ -97,8 +117,9 @@ def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]
         def physics_step():
             env.physics.step(substeps)
 
-        env_rate = _rate(warp_step, steps)
-        phys_rate = _rate(physics_step, steps)
+        sync = device_sync(device)
+        env_rate = _rate(warp_step, steps, sync)
+        phys_rate = _rate(physics_step, steps, sync)
         rows.append({
             "task": task, "body": body or "default", "worlds": n, "substeps": substeps, "device": device,
             "warp_physics_world_steps_per_s": phys_rate * n * substeps,

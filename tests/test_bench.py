@@ -395,3 +395,15 @@ def test_train_profile_splits_a_training_steps_cpu_time_into_its_parts(capsys):
     assert 0.9 < share["update"] + share["extend"] + share["collect"] + share["other"] <= 1.0 + 1e-3
     assert share["sample"] + share["learn"] <= share["update"] + 1e-3
     assert 0.0 < share["physics"] <= share["env_step"] <= share["collect"] + 1e-3
+
+
+def test_warp_rates_wait_for_the_device_before_the_clock_stops(monkeypatch):
+    """``bench.warp`` times a step with the device synchronised before the clock starts and before it stops (on a
+    GPU, kernels are queued: an unsynchronised figure is the rate of enqueueing); no synchronise on a CPU."""
+    from bench import warp
+
+    events = []
+    monkeypatch.setattr(warp.time, "perf_counter", lambda: events.append("clock") or float(len(events)))
+    rate = warp._rate(lambda: events.append("step"), 3, sync=lambda: events.append("sync"))
+    assert events == ["step", "sync", "clock", "step", "step", "step", "sync", "clock"] and rate > 0
+    assert warp.device_sync("cpu") is None and callable(warp.device_sync("cuda:0"))
