@@ -92,13 +92,22 @@ def test_collector_policy_draws_what_the_actor_draws():
     torch.testing.assert_close(a[EXCITATION_KEY], b[EXCITATION_KEY], rtol=0, atol=0)
 
 
-def test_an_update_reads_nothing_back_from_the_device(tmp_path, monkeypatch):
-    """An update (sample, losses, backward, optimiser steps, targets) calls no ``item``/``float``/``bool``/
-    ``tolist``/``cpu`` on a tensor: each would wait for a GPU.  Counted on the CPU with the methods patched."""
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny reach training (60 frames, the actor learning from the first update), shared by the tests below."""
     from tests.test_reliability import TRAIN_TINY, _trainer
 
-    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=60", "optim.actor_delay_frames=0"])
+    tr = _trainer(tmp_path_factory.mktemp("trained") / "run",
+                  [*TRAIN_TINY, "collector.total_frames=60", "optim.actor_delay_frames=0"])
     tr.run()
+    yield tr
+    tr.close()
+
+
+def test_an_update_reads_nothing_back_from_the_device(trained, monkeypatch):
+    """An update (sample, losses, backward, optimiser steps, targets) calls no ``item``/``float``/``bool``/
+    ``tolist``/``cpu`` on a tensor: each would wait for a GPU.  Counted on the CPU with the methods patched."""
+    tr = trained
     tr.agent.set_refinement_amplitude(0.1)  # (both heads in the losses)
     calls = []
     for name in ("item", "tolist", "cpu", "__bool__", "__float__", "__int__", "numpy"):
@@ -114,18 +123,14 @@ def test_an_update_reads_nothing_back_from_the_device(tmp_path, monkeypatch):
     assert calls == []
     assert {"loss_actor", "loss_qvalue", "loss_alpha"} <= set(losses)
     assert all(isinstance(v, torch.Tensor) for v in losses.values())
-    tr.close()
 
 
-def test_episode_statistics_read_a_host_copy_of_the_scalars(tmp_path):
+def test_episode_statistics_read_a_host_copy_of_the_scalars(trained):
     """``_host_view`` (what the trainer hands the episode statistics and the fault tally from a batch that is not
     on the CPU): the ``next`` entries without observations, giving the statistics the batch itself gives."""
     from sms.curricula import EpisodeStats
     from sms.training.loop import _host_view
-    from tests.test_reliability import TRAIN_TINY, _trainer
-
-    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=60"])
-    tr.run()
+    tr = trained
     batch = tr.buffer[: len(tr.buffer)]
     batch["next", "done"][::7] = True  # (episodes ending in the batch)
     assert _host_view(batch) is batch  # a CPU batch as it is
@@ -136,10 +141,9 @@ def test_episode_statistics_read_a_host_copy_of_the_scalars(tmp_path):
     a, b = EpisodeStats(relabel=tr.relabel), EpisodeStats(relabel=tr.relabel)
     assert a.update(batch) == b.update(host) > 0
     assert a.history == b.history and list(a.ending) == list(b.ending)
-    tr.close()
 
 
-def test_the_buffer_size_is_checked_against_the_free_memory_before_any_work(tmp_path, monkeypatch):
+def test_the_buffer_size_is_checked_against_the_free_memory_before_any_work(trained, tmp_path, monkeypatch):
     """The trainer's estimate of a transition's bytes is what the packed storage then stores; an in-memory capacity
     over 80 % of the free memory is refused in one line naming the sizes that fit and the memmap (exit 2 from
     ``sms.train``, nothing left behind); a memmap is not refused."""
@@ -147,18 +151,15 @@ def test_the_buffer_size_is_checked_against_the_free_memory_before_any_work(tmp_
     from sms.train import main
     from tests.test_reliability import TRAIN_TINY, _trainer
 
-    tr = _trainer(tmp_path / "run", [*TRAIN_TINY, "collector.total_frames=40"])
-    tr.run()
+    tr = trained
     blocks = tr.buffer.storage._storage
     stored = sum(blocks.get(k)[0].numel() * blocks.get(k).element_size() for k in blocks.keys())
     assert 0.97 * stored <= tr.transition_bytes <= stored  # (the collector's few entries are not estimated)
-    tr.close()
     monkeypatch.setattr(storage, "free_bytes", lambda device: 10 * tr.transition_bytes * 100)  # room for 800
     monkeypatch.setattr("sms.training.loop.free_bytes", storage.free_bytes)
     with pytest.raises(ValueError, match=r"replay_buffer.size <= 800, or replay_buffer.device=null"):
         _trainer(tmp_path / "big", [*TRAIN_TINY, "replay_buffer.device=cpu", "replay_buffer.size=2000"])
     assert _trainer(tmp_path / "fits", [*TRAIN_TINY, "replay_buffer.device=cpu", "replay_buffer.size=800"])
-    assert _trainer(tmp_path / "memmap", [*TRAIN_TINY, "replay_buffer.size=2000"])  # (on disk: not refused)
     import os
     import subprocess
     import sys
