@@ -1,5 +1,7 @@
 """``python -m sms.train +task=<name> [+stage=N] [group=option ...] [key=value ...]``
 
+(``task=``, ``stage=`` and ``experiment=`` without the ``+`` mean the same: :func:`normalize_overrides`.)
+
 Runs every stage of the task's curriculum in order, or only stage N (continuing
 from the latest checkpoint and replay buffer of the same run directory when there
 is one).  Hydra is kept thin: the config becomes a typed
@@ -68,6 +70,17 @@ def register_resolvers() -> None:
 
 #: the sweep directories of the multirun runs of this process (printed at the end)
 _SWEEPS: list[str] = []
+
+
+#: what Hydra needs a ``+`` for (not in the defaults list: ``task`` and ``experiment`` are optional groups, ``stage``
+#: a key of no schema); ``task=walk`` and ``+task=walk`` are the same command
+_APPENDED = ("task", "experiment", "stage")
+
+
+def normalize_overrides(argv: list[str]) -> list[str]:
+    """``task=``, ``experiment=`` and ``stage=`` as ``+task=``, ``+experiment=``, ``+stage=`` (Hydra's spelling for
+    a group or key outside the defaults); every other argument as it is."""
+    return [f"+{a}" if "=" in a and a.split("=", 1)[0] in _APPENDED else a for a in argv]
 
 
 def validate_overrides(argv: list[str]) -> None:
@@ -336,7 +349,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from sms.config import register_configs
 
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = normalize_overrides(list(sys.argv[1:] if argv is None else argv))
     if not any(a.lstrip("+").startswith("task=") for a in argv) and not any(a.startswith("--") for a in argv):
         if argv:  # (keys without a task used to run the reach quickstart with them, silently)
             cli_error("no task given: add +task=<name> (valid choices: " + ", ".join(_conf_options("task")) +

@@ -300,3 +300,17 @@ def test_rerunning_a_run_directory_with_changed_keys_refuses_unless_forced_and_r
     assert changes[1]["changed"]["collector.total_frames"] == [60, 80]
     assert "optim.batch_size" not in changes[1]["changed"] and "resume" not in changes[1]["changed"]
     assert "lr: 0.001" in (run / "config.yaml").read_text()
+
+
+def test_task_experiment_and_stage_need_no_plus(tmp_path):
+    """``task=reach stage=1 experiment=cpu`` is ``+task=reach +stage=1 +experiment=cpu`` (the ``+`` is Hydra's spelling
+    for what is not in the defaults), through the real entry point: the stage is checked against that task."""
+    from sms.train import normalize_overrides
+
+    assert normalize_overrides(["task=walk", "stage=2", "experiment=cpu", "+task=x", "optim.lr=1", "-m"]) == [
+        "+task=walk", "+stage=2", "+experiment=cpu", "+task=x", "optim.lr=1", "-m"]
+    r = subprocess.run([sys.executable, "-m", "sms.train", "task=reach", "stage=9", "experiment=cpu"],
+                       capture_output=True, text=True, cwd=tmp_path, env={**os.environ, "MUJOCO_GL": "egl"})
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
+    assert r.returncode == 2 and len(lines) == 1 and "stage" in lines[0] and "reach" in lines[0], r.stderr
+    assert not any(tmp_path.iterdir())
