@@ -41,6 +41,7 @@ class EnvConfig:
     parallel: bool = True  # ParallelEnv (processes) or SerialEnv when num_envs > 1
     backend: str = "composer"  # composer (C MuJoCo, one world per env) or warp (MuJoCo Warp: num_worlds at once)
     num_worlds: int = 1  # warp: worlds stepped at once on `device` (one batched env; composer: must be 1)
+    deterministic: bool = False  # warp: MuJoCo Warp's deterministic kernels (opt.deterministic: every DeterminismType)
 
 
 @dataclasses.dataclass

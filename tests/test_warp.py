@@ -26,6 +26,8 @@ from sms.envs.warp import make_warp_env  # noqa: E402
 STEPS = 20
 #: where the warp worlds run: warp's CPU device here; ``SMS_WARP_DEVICE=cuda`` on a GPU (bench/device_check.sh)
 DEVICE = os.environ.get("SMS_WARP_DEVICE", "cpu")
+#: the bit-identity tests on a GPU need MuJoCo Warp's deterministic kernels (its atomics reduce in a varying order)
+BITS = {"deterministic": DEVICE.startswith("cuda")}
 NO_VISION = {"vision_left": {"enabled": False}, "vision_right": {"enabled": False}}
 
 
@@ -174,8 +176,8 @@ def _drive(env, actions, reset_world_at=None):
 
 
 def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
-    a = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE)
-    b = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE)
+    a = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE, **BITS)
+    b = make_warp_env("reach", num_worlds=3, seed=5, device=DEVICE, **BITS)
     actions = torch.rand(6, 3, a.n_units, generator=torch.Generator().manual_seed(1))
     plain = _drive(a, actions)
     again = _drive(b, actions)
@@ -188,7 +190,7 @@ def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
             assert (x[w] == y[w]).all(), f"world {w} changed at step {k} by resetting world 1"
     # world 1 started a new episode: its observation differs from the uninterrupted one
     assert not torch.equal(plain[3]["observation", "joint_vel"][1], partial[3]["observation", "joint_vel"][1])
-    c = make_warp_env("reach", num_worlds=3, seed=6, device=DEVICE)
+    c = make_warp_env("reach", num_worlds=3, seed=6, device=DEVICE, **BITS)
     other = _drive(c, actions[:1])
     assert not torch.equal(other[0]["observation", "target"], plain[0]["observation", "target"])
     for env in (a, b, c):
@@ -196,8 +198,8 @@ def test_partial_reset_leaves_the_other_worlds_bit_identical_and_seeds_repeat():
 
 
 def test_a_nan_excitation_is_that_worlds_fault_only():
-    env = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE)
-    ref = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE)
+    env = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE, **BITS)
+    ref = make_warp_env("reach", num_worlds=2, seed=0, device=DEVICE, **BITS)
     actions = torch.rand(3, 2, env.n_units, generator=torch.Generator().manual_seed(2))
     bad = actions.clone()
     bad[1, 1, 7] = float("nan")
@@ -493,3 +495,32 @@ def test_a_step_on_the_gpu_has_no_host_round_trip():
     finally:
         torch.cuda.set_sync_debug_mode("default")
     env.close()
+
+
+def test_env_deterministic_sets_mujoco_warps_determinism_and_reaches_the_physics(monkeypatch):
+    """``env.deterministic=true`` (on a GPU: bit-identical reruns, at some speed) sets every ``DeterminismType``
+    of the warp model, and the training's env builder passes it on; off by default."""
+    import mujoco
+    import mujoco_warp as mjw
+
+    from sms.envs.warp.physics import WarpPhysics
+    from sms.training import build
+    from tests.test_reliability import _typed
+
+    m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size="0.1"/></body>'
+                                       '</worldbody></mujoco>')
+    assert WarpPhysics(m, 2).model.opt.deterministic == int(mjw.DeterminismType.NONE)
+    assert WarpPhysics(m, 2, deterministic=True).model.opt.deterministic == int(mjw.DeterminismType.ALL)
+    seen = {}
+
+    class Recorder:
+        def __init__(self, factory, num_worlds, device="cpu", **kw):
+            seen.update(num_worlds=num_worlds, **kw)
+
+    import sms.envs.warp
+
+    monkeypatch.setattr(sms.envs.warp, "WarpEnv", Recorder)
+    for flag in ("false", "true"):
+        cfg = _typed(["+task=reach", "run_dir=x", "env.backend=warp", "env.num_worlds=3", f"env.deterministic={flag}"])
+        build.ENV_BACKENDS.get("warp")(cfg, None, True)
+        assert seen == {"num_worlds": 3, "deterministic": flag == "true"}

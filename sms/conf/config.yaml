@@ -29,6 +29,9 @@ env:
   parallel: true     # processes (ParallelEnv) or one process (SerialEnv) when num_envs > 1
   backend: composer  # composer (C MuJoCo, one world per env) or warp (MuJoCo Warp: num_worlds at once on `device`)
   num_worlds: 1      # warp: worlds stepped at once in one batched env (composer: must be 1)
+  deterministic: false  # warp: MuJoCo Warp's deterministic execution (opt.deterministic = DeterminismType.ALL: stable
+                        # contact order, canonical constraint rows, order-invariant atomics): on a GPU the same
+                        # run twice gives the same bits, at some speed; on a CPU's one thread it changes nothing
 
 collector:
   total_frames: null         # cap on every stage: it ends at min(this, its advance.frames), in whole batches (null: advance.frames)

@@ -54,7 +54,8 @@ class WarpEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, factory: EnvFactory, num_worlds: int, device: str | torch.device = "cpu",
-                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True):
+                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True,
+                 deterministic: bool = False):
         if int(num_worlds) < 1:
             raise ValueError(f"env.num_worlds must be at least 1, got {num_worlds}")
         require_warp()
@@ -72,7 +73,7 @@ class WarpEnv(EnvBase):
         task, cphysics = self._template.task, self._template.physics
         self._task = task
         self.physics = WarpPhysics(cphysics.model.ptr, n, self.device, mjdata=cphysics.data.ptr,
-                                   nconmax=nconmax, njmax=njmax, capture=capture)
+                                   nconmax=nconmax, njmax=njmax, capture=capture, deterministic=deterministic)
         self.substeps = int(task.physics_steps_per_control_step)
         self._time_limit = compat.time_limit(self._cenv)
         self._excitation_key = self._template._excitation_key
@@ -302,9 +303,11 @@ class WarpEnv(EnvBase):
 
 def make_warp_env(task: str, stage: int | Mapping[str, Any] = 1, body: str | None = None, num_worlds: int = 1,
                   seed: int = 0, device: str = "cpu", flat_action: bool = False, nconmax: int | None = None,
-                  njmax: int | None = None, capture: bool = True, **overrides) -> WarpEnv:
+                  njmax: int | None = None, capture: bool = True, deterministic: bool = False,
+                  **overrides) -> WarpEnv:
     """A :class:`WarpEnv` of ``task`` at ``stage`` on ``body`` with ``num_worlds`` worlds on ``device``
     (``overrides``: task options, as for :func:`sms.envs.torchrl.make_env`)."""
     factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides),
                          flat_action=flat_action)
-    return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax, capture=capture)
+    return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax, capture=capture,
+                   deterministic=deterministic)

@@ -104,11 +104,14 @@ class WarpPhysics:
     ``nconmax`` / ``njmax``: contacts and constraint rows allocated per world (None: four times the given
     ``mjdata``'s count, at least 64 contacts and 256 rows); a world that needs more reports the fault
     ``contact_full`` / ``constraint_full``.  ``capture``: replay the step as recorded warp graphs
-    (:meth:`step`).
+    (:meth:`step`).  ``deterministic``: MuJoCo Warp's deterministic execution (``opt.deterministic``, every
+    ``DeterminismType``: on a GPU its atomics otherwise reduce in a varying order, so two runs differ in the
+    last bits).
     """
 
     def __init__(self, mjmodel, num_worlds: int, device: str | torch.device = "cpu", mjdata=None,
-                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True):
+                 nconmax: int | None = None, njmax: int | None = None, capture: bool = True,
+                 deterministic: bool = False):
         wp, mjw = require_warp()
         self._wp, self._mjw = wp, mjw
         self.num_worlds = int(num_worlds)
@@ -127,6 +130,8 @@ class WarpPhysics:
         self._stream = wp.stream_from_torch(self.device) if self.device.type == "cuda" else None
         with self._scope():
             self.model = mjw.put_model(mjmodel)
+            if deterministic:
+                self.model.opt.deterministic = int(mjw.DeterminismType.ALL)
             self.data = mjw.make_data(mjmodel, nworld=self.num_worlds, nconmax=self.nconmax, njmax=self.njmax)
         self._views: dict[str, torch.Tensor] = {}
         self.capture = bool(capture)
