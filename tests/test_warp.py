@@ -477,7 +477,11 @@ def test_manip_trains_on_warp_with_vision(tmp_path):
     assert summary["frames"] == 16 and summary["updates"] > 0
     import json
 
-    obs = json.loads((tmp_path / "run" / "replay" / "observation" / "meta.json").read_text())
+    from sms.training.checkpoint import latest_checkpoint
+
+    # (the stage's last checkpoint holds the buffer's rows as stored transitions, entry by entry)
+    rows = latest_checkpoint(tmp_path / "run") / "buffer" / "rows"
+    obs = json.loads((rows / "observation" / "meta.json").read_text())
     assert obs["vision_left_features"]["shape"][-1] == 1280  # EfficientNet-Lite0's features, not images
     assert not any(k.startswith("vision_left") and k != "vision_left_features" for k in obs)
 
