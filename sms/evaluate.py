@@ -115,9 +115,9 @@ def chosen_checkpoint(run_dir: Path, name: str) -> Path:
     return chosen
 
 
-def load_trained(run_dir: Path, stage: int | None = None, checkpoint: str | None = None):
+def load_trained(run_dir: Path, stage: int | None = None, checkpoint: Path | None = None):
     """(trainer config, agent, env) from a run directory's resolved config and its latest checkpoint (or
-    ``checkpoint``, a name such as ``ckpt-131150``: :func:`chosen_checkpoint`)."""
+    ``checkpoint``, one of its checkpoint directories: :func:`chosen_checkpoint`)."""
     from omegaconf import OmegaConf
 
     from sms.config import to_typed
@@ -128,7 +128,7 @@ def load_trained(run_dir: Path, stage: int | None = None, checkpoint: str | None
     if not cfg_path.is_file():
         cli_error(f"{run_dir} is not a run directory (no config.yaml)")
     cfg = to_typed(OmegaConf.load(cfg_path))
-    ck = chosen_checkpoint(run_dir, checkpoint) if checkpoint is not None else latest_checkpoint(run_dir)
+    ck = checkpoint if checkpoint is not None else latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
     try:
@@ -226,7 +226,7 @@ class Request:
     options: dict[str, str]
     zoo: str | None = None  # a zoo entry (<task>/<name>) instead of run_dir
     deterministic: bool = True  # the policy's mode (else sampled actions)
-    checkpoint: str | None = None  # a checkpoint of run_dir by name (None: the latest usable)
+    checkpoint: Path | None = None  # a checkpoint of run_dir, verified (None: the latest usable)
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -365,11 +365,11 @@ def parse(argv: list[str]) -> Request:
         cli_error(f"deterministic must be true or false, got {args['deterministic']!r}")
     if det == "false" and policy != "trained":
         cli_error(f"deterministic=false applies to a trained policy only, not policy={policy}")
-    checkpoint = args.get("checkpoint")
-    if checkpoint is not None:
+    checkpoint = None
+    if "checkpoint" in args:
         if run_dir is None:
             cli_error("checkpoint= names a checkpoint of run_dir (a zoo entry or a baseline has none)")
-        chosen_checkpoint(run_dir, checkpoint)  # (checked now: one line naming the run's checkpoints)
+        checkpoint = chosen_checkpoint(run_dir, args["checkpoint"])  # (checked now: one line naming the run's)
     return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options,
                    zoo=zoo_name if policy == "trained" else None, deterministic=det == "true", checkpoint=checkpoint)
 
@@ -402,20 +402,18 @@ def run_trained(req: Request) -> dict[str, Any]:
         _, agent, env = load_entry(req.zoo, req.stage)
         title = f"zoo {req.zoo}"
     else:
-        _, agent, env = load_trained(req.run_dir, req.stage, req.checkpoint)
-        title = req.run_dir.name + (f" {req.checkpoint}" if req.checkpoint else "")
+        from sms.training import latest_checkpoint
+
+        chosen = req.checkpoint or latest_checkpoint(req.run_dir)
+        _, agent, env = load_trained(req.run_dir, req.stage, chosen)
+        title = req.run_dir.name + (f" {chosen.name}" if req.checkpoint else "")
     has_report = evaluator_for(getattr(env, "task_name", None)) is not None  # a task report: one video episode
     torch.manual_seed(10_000)  # (deterministic=false samples the same actions every time)
     mode = "deterministic" if req.deterministic else "stochastic"
     result = _report(agent.actor, env, req, f"{title}: {req.episodes} {mode} episodes",
                      render_episodes=1 if has_report else 3)
     result = {"deterministic": req.deterministic, **result}
-    if req.zoo is not None:
-        return {"zoo": req.zoo, **result}
-    from sms.training import latest_checkpoint
-
-    chosen = chosen_checkpoint(req.run_dir, req.checkpoint) if req.checkpoint else latest_checkpoint(req.run_dir)
-    return {"checkpoint": chosen.name, **result}
+    return {"zoo": req.zoo, **result} if req.zoo is not None else {"checkpoint": chosen.name, **result}
 
 
 def run_baseline(req: Request) -> dict[str, Any]:

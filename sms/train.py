@@ -271,8 +271,7 @@ def check_resume(run_dir: Path, new: dict, resume: str) -> None:
     if resume == "force":
         return
     changed = {k: v for k, v in _config_changes(run_dir, new).items()
-               if k not in ("run_dir", "name", "resume") and not any(
-                   k == f or (f.endswith(".") and k.startswith(f)) for f in FREE_TO_CHANGE)}
+               if not any(k == f or (f.endswith(".") and k.startswith(f)) for f in FREE_TO_CHANGE)}
     if changed:
         shown = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in list(changed.items())[:6])
         more = f" (+{len(changed) - 6} more)" if len(changed) > 6 else ""

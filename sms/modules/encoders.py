@@ -127,8 +127,10 @@ class Standardize(nn.Module):
         self.std.copy_(x.std(0).clamp_min(self.min_std))
         self.fitted.fill_(True)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)
+    def forward(self, x: torch.Tensor, slots: torch.Tensor | None = None) -> torch.Tensor:
+        """``x`` standardised; ``slots``: ``x`` holds only the features at these positions of the layout."""
+        mean, std = (self.mean, self.std) if slots is None else (self.mean[slots], self.std[slots])
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
 
 
 def transform_at(transform: nn.Module, x: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
@@ -137,8 +139,7 @@ def transform_at(transform: nn.Module, x: torch.Tensor, slots: torch.Tensor) -> 
     reads its statistics at ``slots``."""
     for layer in _flat_layers([transform]):
         if isinstance(layer, Standardize):
-            x = ((x - layer.mean.index_select(0, slots)) / layer.std.index_select(0, slots)).clamp(-layer.clip,
-                                                                                                  layer.clip)
+            x = layer(x, slots)
         elif isinstance(layer, (Symlog, nn.Identity)):
             x = layer(x)
         else:

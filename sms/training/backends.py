@@ -57,7 +57,12 @@ class WarmupPolicy(torch.nn.Module):
 
     def _direct(self):
         """``(net, in_keys, refinement)`` when the actor is sms's hierarchical one (its first module), else
-        ``None``; looked up on each call (a worker's copy of the policy holds its own modules)."""
+        ``None``; found once (a copy of the policy in a worker copies these references with its modules)."""
+        if "_direct_parts" not in self.__dict__:
+            self.__dict__["_direct_parts"] = self._find_direct()
+        return self.__dict__["_direct_parts"]
+
+    def _find_direct(self):
         from sms.modules.actor import EXCITATION_KEY, GROUP_ACTION_KEY, UNIT_ACTION_KEY, ActionRefinement, \
             direct_actor_net
 

@@ -134,17 +134,13 @@ class _StageProgress:
         return (frames - self.frames0) / max(1e-9, time.perf_counter() - self.t0)
 
 
-#: what the episode statistics and the fault tally read of a collected batch (:func:`_host_view`)
-_HOST_KEYS = ("next",)
-
-
 def _host_view(data: TensorDictBase) -> TensorDictBase:
     """The batch's ``next`` entries without the observations, on the CPU (a no-op for a CPU batch): the episode
     statistics and fault tally read them element by element, which on a GPU would wait for the device at
     each read; one copy of the few scalars per transition instead."""
     if data.device is not None and data.device.type == "cpu":
         return data
-    return data.select(*_HOST_KEYS).exclude(("next", "observation"), ("next", "state")).to("cpu")
+    return data.select("next").exclude(("next", "observation"), ("next", "state")).to("cpu")
 
 
 class Trainer:
