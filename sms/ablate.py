@@ -2,19 +2,22 @@
 
 Read a sweep made with Hydra's multirun::
 
-    python -m sms.train -m +task=reach grouping=none,anatomical,dynsyn,random seed=0,1,2
+    python -m sms.train -m task=reach grouping=none,anatomical,dynsyn,random seed=0,1,2
     python -m sms.ablate multirun/reach/default          # -> ablation.md, ablation.csv, ablation.png
 
 or run the sweep and read it in one command (each run: stage 1 of the task, a frame budget)::
 
-    python -m sms.ablate --run runs/ablation --strategies none,anatomical,dynsyn --seeds 0,1,2 --frames 20000
+    python -m sms.ablate runs/ablation run=true strategies=[none,anatomical,dynsyn] seeds=[0,1,2] frames=20000
+
+(``key=value`` as for every entry point, :mod:`sms.cli`; ``--help`` lists the keys; any key of the training
+config, e.g. ``optim.lr=1e-3`` or ``experiment=cpu``, is handed to every run of ``run=true``.)
 
 A run directory is any directory below the given one holding ``config.yaml`` and
 ``history.json`` (what :class:`sms.training.Trainer` writes); directory names do not
 matter.  Runs are grouped by the grouping strategy of their ``config.yaml`` (a
 ``grouping.file`` counts as ``file:<name>``) and its ``seed``; the table has, per strategy, mean ± SD over seeds of
 the final training success and return (last logged window of 20 episodes), the
-deterministic evaluation success when the run has an ``eval.json`` (``--eval-episodes``)
+deterministic evaluation success when the run has an ``eval.json`` (``eval_episodes=``)
 or a ``metrics.json`` (``python -m sms.evaluate RUN_DIR``), and the
 frames to reach a success threshold (default: flat SAC's final success, i.e. the
 ``none`` runs' mean, at least 0.05); the plot has the success and return curves
@@ -22,8 +25,8 @@ against frames, mean ± SD shaded.
 """
 from __future__ import annotations
 
-import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -274,6 +277,7 @@ def run_sweep(out: Path, strategies: Sequence[str], seeds: Sequence[int], frames
 
     from sms.config import register_configs, to_typed
     from sms.curricula import Curriculum
+    from sms.train import normalize_overrides
     from sms.training import Trainer, make_environment
 
     if threads:  # the learner's torch threads (without: the config's `threads`, 1; the Trainer sets them)
@@ -298,7 +302,8 @@ def run_sweep(out: Path, strategies: Sequence[str], seeds: Sequence[int], frames
             with initialize_config_module("sms.conf", version_base=None):
                 cfg = compose("config", overrides=[f"+task={task}", *ov, f"seed={seed}", f"run_dir={run_dir}",
                                                    "logger.progress_bar=false", "checkpoint.save_buffer=false",
-                                                   f"checkpoint.interval={10 * frames}", *overrides])
+                                                   f"checkpoint.interval={10 * frames}",
+                                                   *normalize_overrides(list(overrides))])
             typed = to_typed(cfg)
             run_dir.mkdir(parents=True, exist_ok=True)
             (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
@@ -324,49 +329,73 @@ def run_sweep(out: Path, strategies: Sequence[str], seeds: Sequence[int], frames
     return dirs
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line on stderr, exit code 2
-        cli_error(message.replace("dir, overrides", "dir"))  # (nargs="*" is never missing)
+def _training_key(name: str) -> bool:
+    """Whether ``name`` (``optim.lr``, ``seed``, ``experiment``) is a key of the training config, which
+    ``sms.ablate`` hands to every run of the sweep."""
+    from sms.config import TrainConfig
+
+    root = name.split(".", 1)[0]
+    return root in {f.name for f in dataclasses.fields(TrainConfig)} or root in ("experiment", "hydra")
+
+
+def _keys():
+    from sms import cli
+
+    return (
+        cli.Key("dir", cli.REQUIRED, "the sweep directory to read (with run=true: to train into first); a bare path "
+                "is dir="),
+        cli.Key("run", False, "train the sweep first: stage 1 of task, one run per strategy and seed", bool),
+        cli.Key("strategies", list(ABLATION), "the strategies of the sweep, from: " + ", ".join(ABLATION), list,
+                _strategies_check),
+        cli.Key("seeds", [0, 1, 2], "the training seeds", list, _seeds_check),
+        cli.Key("frames", 20_000, "frame budget of each run", int, cli.positive),
+        cli.Key("grouping.params.k", 20, "number of groups of every grouped strategy", int, cli.positive),
+        cli.common("task", "reach", help="the task (its stage 1 is trained)"),
+        cli.Key("eval_episodes", 0, "deterministic evaluation episodes after each run", int),
+        cli.common("threads", cli.REQUIRED, help="torch threads of each run's learner (default: the training "
+                   "config's threads, 1)"),
+        cli.Key("threshold", cli.REQUIRED, "success threshold of 'frames to threshold' (default: flat SAC's final "
+                f"success, at least {MIN_THRESHOLD})", float),
+        cli.common("out", help="where the table and plot go (default: the sweep directory)"),
+    )
+
+
+def _strategies_check(name: str, value: list) -> str | None:
+    bad = [s for s in value if s not in ABLATION]
+    return f"unknown strategy {bad[0]!r}; valid choices: {', '.join(ABLATION)}" if bad else None
+
+
+def _seeds_check(name: str, value: list) -> str | None:
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in value) and value:
+        return None
+    return f"seeds takes a list of integers, e.g. seeds=[0,1,2], got {value!r}"
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    p = _Parser(prog="python -m sms.ablate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("dir", help="sweep directory to read (or, with --run, to run into)")
-    p.add_argument("--run", action="store_true", help="train the sweep first (stage 1 of --task per run)")
-    p.add_argument("--strategies", default=",".join(ABLATION), help="comma-separated, from: " + ", ".join(ABLATION))
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
-    p.add_argument("--frames", type=int, default=20_000, help="frame budget of each run")
-    p.add_argument("--k", type=int, default=20, help="number of groups of every grouped strategy")
-    p.add_argument("--task", default="reach", help="task (its stage 1 is trained)")
-    p.add_argument("--eval-episodes", type=int, default=0, help="deterministic evaluation episodes after each run")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch threads of the learner (default: the config's `threads`, 1)")
-    p.add_argument("--threshold", type=float, default=None,
-                   help=f"success threshold of 'frames to threshold' (default: flat SAC's final success, >= {MIN_THRESHOLD})")
-    p.add_argument("--out", default=None, help="where the table and plot go (default: the sweep directory)")
-    p.add_argument("overrides", nargs="*", help="Hydra overrides for every run (with --run)")
-    args = p.parse_intermixed_args(list(sys.argv[1:] if argv is None else argv))
-    root = Path(args.dir)
-    if args.run:
-        strategies = [s for s in args.strategies.split(",") if s]
-        bad = [s for s in strategies if s not in ABLATION]
-        if bad:
-            cli_error(f"unknown strategy {bad[0]!r}; valid choices: {', '.join(ABLATION)}")
-        try:
-            seeds = [int(s) for s in args.seeds.split(",") if s]
-        except ValueError:
-            cli_error(f"--seeds takes comma-separated integers, got {args.seeds!r}")
-        if args.frames < 1 or args.k < 1:
-            cli_error("--frames and --k must be positive")
-        run_sweep(root, strategies, seeds, args.frames, args.k, args.overrides, args.eval_episodes, args.task,
-                  args.threads)
+    from sms import cli
+
+    args = cli.parse("sms.ablate", argv, _keys(), doc=__doc__, positional="dir",
+                     rest=lambda name, value, token: _training_key(name),
+                     synopsis="SWEEP_DIR [out=DIR] [threshold=X]\n       python -m sms.ablate SWEEP_DIR run=true "
+                              "[strategies=[none,dynsyn]] [seeds=[0,1,2]] [frames=20000] [grouping.params.k=20] "
+                              "[task=reach] [eval_episodes=0] [threads=N] [TRAINING_KEY=VALUE ...]")
+    if "dir" not in args:
+        cli_error("the sweep directory is required: python -m sms.ablate SWEEP_DIR (or dir=SWEEP_DIR)")
+    root = Path(args["dir"])
+    overrides = args["_rest"]
+    if overrides and not args["run"]:
+        cli_error(f"{overrides[0]!r} is a training key: it applies to the runs of run=true only")
+    if args["run"]:
+        _check_training_overrides(args["task"], overrides)
+        run_sweep(root, args["strategies"], args["seeds"], args["frames"], args["grouping.params.k"], overrides,
+                  args["eval_episodes"], args["task"], args.get("threads"))
     elif not root.exists():
         cli_error(f"sweep directory {str(root)!r} does not exist")
     elif not root.is_dir():
         cli_error(f"{str(root)!r} is not a directory (give the sweep directory, e.g. multirun/reach/default)")
     try:
-        result = report(root, args.out, args.threshold)
+        result = report(root, args.get("out"), args.get("threshold"))
     except (FileNotFoundError, ValueError) as exc:
         cli_error(str(exc))
     for line in result["duplicates"]:
@@ -374,6 +403,25 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(result["markdown"])
     print(f"threshold {result['threshold']:.3f}; table: {result['table']}, plot: {result['plot']}")
     return result
+
+
+def _check_training_overrides(task: str, overrides: Sequence[str]) -> None:
+    """The runs' training keys, composed once before any run: a bad one is one line and exit 2 (as in
+    ``sms.train``)."""
+    from hydra import compose, initialize_config_module
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from sms.config import register_configs, to_typed, validate
+    from sms.train import _bad_input_types, _one_line, _valid_keys_hint, normalize_overrides
+
+    register_configs()
+    try:
+        with initialize_config_module("sms.conf", version_base=None):
+            cfg = compose("config", overrides=normalize_overrides([f"task={task}", *overrides, "run_dir=null"]))
+        validate(to_typed(cfg))
+    except (HydraException, OmegaConfBaseException, *_bad_input_types()) as exc:
+        cli_error("a training key of the sweep: " + _one_line(exc) + _valid_keys_hint(exc))
 
 
 if __name__ == "__main__":

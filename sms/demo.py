@@ -19,7 +19,6 @@ import numpy as np
 
 import sms.envs  # noqa: F401  (first: dm_control's composer without the warning filter it sets; sms/_preload.py)
 from dm_control import composer  # noqa: E402
-from sms.describe import parse_args
 from sms.registry import cli_error
 
 DEFAULT_OUT = "outputs/demo.png"
@@ -94,15 +93,21 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_args(argv, {"body": "sms_human", "out": DEFAULT_OUT, "seconds": 1.0}, "sms.demo", doc=__doc__)
+    from sms import cli
+
+    args = cli.parse("sms.demo", argv, (
+        cli.common("body", "sms_human"), cli.common("out", DEFAULT_OUT, help="the PNG written"),
+        cli.Key("seconds", 1.0, "simulated seconds with zero excitation", float)),
+        synopsis="[body=sms_human] [out=PATH] [seconds=1]", doc=__doc__)
     from sms.describe import describe
     from sms.envs.body import BodyError
 
-    if not args.seconds > 0:
-        cli_error(f"seconds must be > 0, got {args.seconds}")
+    seconds = args["seconds"]
+    if not seconds > 0:
+        cli_error(f"seconds must be > 0, got {seconds}")
     try:
-        description, _ = describe(args.body)
-        env = passive_environment(args.body, args.seconds)
+        description, _ = describe(args["body"])
+        env = passive_environment(args["body"], seconds)
     except BodyError as exc:
         cli_error(str(exc))
     walker = env.task.walker
@@ -116,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.perf_counter() - start
     physics = env.physics
     root_height = float(physics.bind(walker.root_body).xpos[2]) if walker.root_body is not None else None
-    out = Path(args.out)
+    out = Path(args["out"])
     try:
         write_png(out, np.concatenate([first, picture(physics, walker)], axis=1))
     except OSError as exc:

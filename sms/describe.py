@@ -1,14 +1,13 @@
-"""Describe a body: ``python -m sms.describe body=<name> [--xml PATH]``.
+"""Describe a body: ``python -m sms.describe body=<name> [xml=PATH]``.
 
 Prints one JSON object: counts (bodies, joints, muscle-tendon units, touch
 sensors, cameras), the shape of every sense's observation, and each muscle with
-its body region.  ``--xml PATH`` also writes the converted (PyMJCF) MJCF there.
+its body region.  ``xml=PATH`` also writes the converted (PyMJCF) MJCF there.
 A body is a registered name (see ``sms.envs.body.body_names()``) or the path of
 a MuJoCo XML file with muscle actuators.
 """
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import sys
@@ -56,48 +55,29 @@ def describe(body: str) -> tuple[dict[str, Any], Any]:
     return description, walker
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line on stderr, exit code 2
-        cli_error(message)
-
-
-def parse_args(argv: Sequence[str] | None, options: dict[str, Any], description: str,
-               doc: str | None = None) -> argparse.Namespace:
-    """Accept ``key=value`` as well as ``--key value``/``--key=value`` for each of ``options``
-    (``--help``: the usage and ``doc``, exit 0)."""
-    parser = _Parser(prog=f"python -m {description}", add_help=True, description=doc,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    for key, default in options.items():
-        parser.add_argument(f"--{key}", type=type(default) if default is not None else str, default=default)
-    args = []
-    for token in sys.argv[1:] if argv is None else argv:
-        if not token.startswith("-") and "=" in token:
-            key, value = token.split("=", 1)
-            if key not in options:
-                cli_error(f"unknown option {key!r}; valid choices: {', '.join(options)}")
-            args += [f"--{key}", value]
-        else:
-            args.append(token)
-    return parser.parse_args(args)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_args(argv, {"body": DEFAULT_BODY, "xml": None}, "sms.describe", doc=__doc__)
+    from sms import cli
+
+    args = cli.parse("sms.describe", argv, (
+        cli.common("body", DEFAULT_BODY),
+        cli.Key("xml", cli.REQUIRED, "also write the converted (PyMJCF) MJCF of the body to this path")),
+        synopsis="[body=<name or XML path>] [xml=PATH]", doc=__doc__)
     from sms.envs.body import BodyError
     from sms.envs.body.convert import write_atomic
 
     try:
-        description, walker = describe(args.body)
+        description, walker = describe(args["body"])
     except BodyError as exc:
         cli_error(str(exc))
-    if args.xml:
+    xml = args.get("xml")
+    if xml:
         from sms.envs.body import load_body
 
         try:
-            write_atomic(Path(args.xml), load_body(args.body).converted.xml())
+            write_atomic(Path(xml), load_body(args["body"]).converted.xml())
         except OSError as exc:
-            cli_error(f"cannot write {args.xml!r}: {exc.strerror or exc}")
-        description["xml"] = str(Path(args.xml))
+            cli_error(f"cannot write {xml!r}: {exc.strerror or exc}")
+        description["xml"] = str(Path(xml))
     print(json.dumps(description))
     return 0
 

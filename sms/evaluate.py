@@ -1,15 +1,16 @@
 """Evaluate a policy: ``python -m sms.evaluate RUN_DIR|zoo=TASK/NAME [episodes=20] [stage=N] [out=DIR] [video=PATH|none]``.
 
-Two policies, the same options (``python -m sms.evaluate --help`` lists them, :data:`USAGE`):
+The arguments are ``key=value`` in Hydra's override syntax, as for every entry point (:mod:`sms.cli`);
+``python -m sms.evaluate --help`` lists the keys.  Policies:
 
 * ``policy=trained`` (the default): the latest checkpoint of a run directory (``RUN_DIR`` or
   ``run_dir=DIR``), or a trained policy that ships with sms (``zoo=<task>/<name>``, :mod:`sms.zoo`), its
   deterministic policy (the mode of each head) for ``episodes`` episodes of its task at the given
   curriculum stage (default: the checkpoint's or the entry's);
-* ``policy=reference`` with ``+task=NAME``: a kinematic replay of the task's motion reference
-  (:mod:`sms.evaluation.replay`), optionally built with ``+task.options.NAME=VALUE`` (e.g. walk's
+* ``policy=reference`` with ``task=NAME``: a kinematic replay of the task's motion reference
+  (:mod:`sms.evaluation.replay`), optionally built with ``task.options.NAME=VALUE`` (e.g. walk's
   ``cadence_scale``);
-* ``policy=zero`` / ``policy=random`` with ``+task=NAME``: the baselines a trained policy must beat, every
+* ``policy=zero`` / ``policy=random`` with ``task=NAME``: the baselines a trained policy must beat, every
   unit's excitation 0 (the body at rest) or uniform in [0, 1] at every step, on the same env and with the
   same metrics as a trained policy (default ``out``: ``runs/<task>/<policy>``).
 
@@ -176,32 +177,48 @@ def build_policy(cfg, loss_state: dict, number: int, stage_frames: int, source: 
     return cfg, agent, env
 
 
-_KEYS = ("run_dir", "zoo", "episodes", "stage", "video", "task", "policy", "out", "threads", "body", "deterministic",
-         "checkpoint")
 #: the video formats ``write_video`` writes (MP4 through OpenCV, GIF through imageio)
 VIDEO_SUFFIXES = (".mp4", ".gif")
-USAGE = """usage: python -m sms.evaluate RUN_DIR | run_dir=DIR | zoo=TASK/NAME  [episodes=20] [stage=N] [out=DIR]
-                              [video=PATH|none] [threads=1] [deterministic=true|false] [checkpoint=ckpt-N]
-       python -m sms.evaluate +task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
-                              [video=PATH|none] [threads=1] [+task.options.NAME=VALUE ...]
+SYNOPSIS = """RUN_DIR | run_dir=DIR | zoo=TASK/NAME  [episodes=20] [stage=N] [out=DIR] [video=PATH|none]
+                              [threads=1] [deterministic=true|false] [checkpoint=ckpt-N]
+       python -m sms.evaluate task=NAME policy=reference|zero|random [body=NAME] [episodes=20] [stage=N] [out=DIR]
+                              [video=PATH|none] [threads=1] [task.options.NAME=VALUE ...]"""
 
-  run_dir   a training run directory: its latest checkpoint is evaluated (policy=trained, the default)
-  zoo       a trained policy that ships with sms (python -m sms.zoo list), e.g. walk/stand (policy=trained)
-  task      the task (policy=reference: the task whose motion reference is replayed; with a run: must be its task)
-  policy    trained (a run's checkpoint), reference (a kinematic replay of the task's motion reference), or
-            the baselines zero (every excitation 0) and random (every excitation uniform in [0, 1])
-  body      the body (policy=reference: default the task's; with a run: must be its body)
-  episodes  number of episodes (default 20)
-  stage     curriculum stage of the evaluated env (default: the checkpoint's stage; reference: the first stage
-            in which the clip plays at real time, from a random phase; zero, random: 1)
-  out       where metrics.json, the figures and the video go (default: the run directory; zoo:
-            runs/<task>/zoo-<name>; reference: runs/<task>/reference)
-  video     the video of the first episodes: a path ending in .mp4 or .gif (default OUT/episode.mp4), or none
-  threads   torch threads of this process (default 1)
-  deterministic  true (default): the mode of the trained policy; false: actions sampled from it (seeded: the
-            same episodes each time)
-  checkpoint  which checkpoint of run_dir (ckpt-<frames>, as in RUN_DIR/checkpoints; default: the latest usable)
-  +task.options.NAME=VALUE  a task option of the replayed task (policy=reference only; YAML values)"""
+
+def _keys():
+    from sms import cli
+
+    return (
+        cli.common("run_dir", help="a training run directory: its latest checkpoint is evaluated (policy=trained, "
+                   "the default); a bare path is run_dir="),
+        cli.Key("zoo", cli.REQUIRED, "a trained policy that ships with sms (python -m sms.zoo list), e.g. walk/stand"),
+        cli.Key("policy", "trained", "trained (a run's checkpoint or a zoo entry), reference (a kinematic replay of "
+                "the task's motion reference), or the baselines zero (every excitation 0) and random (uniform in "
+                "[0, 1])", str, _policy_check),
+        cli.common("task", help="the task (policy=reference/zero/random: the one to run; with a run: must be its task)"),
+        cli.common("body", help="the body (policy=reference: default the task's; with a run: must be its body); "
+                   "a registry name or an XML path"),
+        cli.Key("episodes", 20, "number of episodes", int, cli.positive),
+        cli.common("stage", help="curriculum stage of the evaluated env (default: the checkpoint's or the entry's; "
+                   "reference: the first stage in which the clip plays at real time; zero, random: 1)"),
+        cli.common("out", help="where metrics.json, the figures and the video go (default: the run directory; zoo: "
+                   "runs/<task>/zoo-<name>; reference and baselines: runs/<task>/<policy>)"),
+        cli.Key("video", cli.REQUIRED, "the video of the first episodes: a path ending in .mp4 or .gif (default "
+                "OUT/episode.mp4), or none"),
+        cli.common("threads"),
+        cli.Key("deterministic", True, "true: the mode of the trained policy; false: actions sampled from it "
+                "(seeded: the same episodes each time)", bool),
+        cli.Key("checkpoint", cli.REQUIRED, "which checkpoint of run_dir (ckpt-<frames>, as in RUN_DIR/checkpoints; "
+                "default: the latest usable)"),
+        cli.Key("task.options", {}, "a task option of the replayed task (policy=reference only), e.g. "
+                "task.options.cadence_scale=1.2", None, prefix=True),
+    )
+
+
+def _policy_check(name: str, value: str) -> str | None:
+    valid = ("trained", "reference", *BASELINES)
+    return None if value in valid else f"unknown policy {value!r}; valid choices: {', '.join(valid)}"
+
 
 #: the baseline policies of ``policy=``: each unit's excitation from the batch shape and unit count
 BASELINES = {
@@ -227,25 +244,6 @@ class Request:
     zoo: str | None = None  # a zoo entry (<task>/<name>) instead of run_dir
     deterministic: bool = True  # the policy's mode (else sampled actions)
     checkpoint: Path | None = None  # a checkpoint of run_dir, verified (None: the latest usable)
-
-
-def _args(argv: list[str]) -> dict[str, str]:
-    out = {}
-    for a in argv:
-        if "=" not in a and "run_dir" not in out and not a.startswith("-"):
-            out["run_dir"] = a  # python -m sms.evaluate RUN_DIR
-            continue
-        if "=" not in a:
-            cli_error(f"arguments are key=value, got {a!r}; valid keys: {', '.join(_KEYS)}")
-        k, v = a.split("=", 1)
-        k = k.lstrip("+")
-        if k.startswith("task.options.") and len(k) > len("task.options."):
-            out[k] = v  # a task option of policy=reference (e.g. walk's cadence_scale)
-            continue
-        if k not in _KEYS:
-            cli_error(f"unknown argument {k!r}; valid keys: {', '.join(_KEYS)}")
-        out[k] = v
-    return out
 
 
 def video_path(value: str | None, out: Path) -> Path | None:
@@ -282,44 +280,22 @@ def parse(argv: list[str]) -> Request:
     """Check every argument before any work (one line on stderr and exit 2 for the first bad one)."""
     from sms.curricula import Curriculum, load_curriculum
 
-    if any(a in ("-h", "--help") for a in argv):
-        print(USAGE)
-        raise SystemExit(0)
-    args = _args(argv)
-    policy = args.get("policy", "trained")
-    if policy not in ("trained", "reference", *BASELINES):
-        cli_error(f"unknown policy {policy!r}; valid choices: trained, reference, {', '.join(BASELINES)}")
-    try:
-        episodes = int(args.get("episodes", 20))
-        stage = int(args["stage"]) if "stage" in args else None
-        threads = int(args.get("threads", 1))
-    except ValueError as e:
-        cli_error(f"episodes, stage and threads must be integers ({e})")
-    if episodes < 1:
-        cli_error("episodes must be at least 1")
-    if threads < 1:
-        cli_error("threads must be at least 1")
-    options = {k[len("task.options."):]: v for k, v in args.items() if k.startswith("task.options.")}
-    task, body = args.get("task"), args.get("body")
-    if body is not None:
-        from sms.envs.body import body_names
+    from sms import cli
 
-        if body not in body_names() and not Path(body).is_file():
-            cli_error(f"unknown body {body!r} (not a registry name nor a file); valid choices: "
-                      f"{', '.join(body_names())}")
+    args = cli.parse("sms.evaluate", argv, _keys(), synopsis=SYNOPSIS, doc=__doc__, positional="run_dir")
+    policy, episodes, threads = args["policy"], args["episodes"], args["threads"]
+    stage = args.get("stage")
+    options = args.pop("task.options")
+    task, body = args.get("task"), args.get("body")
     if policy != "trained":
         what = "a task with a motion reference, e.g. walk" if policy == "reference" else "the task to run it on"
         if task is None:
-            cli_error(f"policy={policy} needs +task=<name> ({what})")
+            cli_error(f"policy={policy} needs task=<name> ({what})")
         for key in ("run_dir", "zoo"):
             if key in args:
                 cli_error(f"policy={policy} evaluates no trained policy: {key} names a trained one (drop one of them)")
         if options and policy != "reference":
             cli_error(f"task.options.* apply to policy=reference only, not policy={policy}")
-        from sms.envs.tasks import task_names
-
-        if task not in task_names():
-            cli_error(f"unknown task {task!r}; valid choices: {', '.join(task_names())}")
         curriculum = load_curriculum(task)
         run_dir, zoo_name, out = None, None, Path(args.get("out") or Path("runs") / task / policy)
     else:
@@ -360,10 +336,7 @@ def parse(argv: list[str]) -> Request:
             cli_error(str(e))
     if out.exists() and not out.is_dir():
         cli_error(f"out={out} is not a directory")
-    det = args.get("deterministic", "true").strip().lower()
-    if det not in ("true", "false"):
-        cli_error(f"deterministic must be true or false, got {args['deterministic']!r}")
-    if det == "false" and policy != "trained":
+    if not args["deterministic"] and policy != "trained":
         cli_error(f"deterministic=false applies to a trained policy only, not policy={policy}")
     checkpoint = None
     if "checkpoint" in args:
@@ -371,7 +344,8 @@ def parse(argv: list[str]) -> Request:
             cli_error("checkpoint= names a checkpoint of run_dir (a zoo entry or a baseline has none)")
         checkpoint = chosen_checkpoint(run_dir, args["checkpoint"])  # (checked now: one line naming the run's)
     return Request(policy, task, body, run_dir, episodes, stage, out, video_path(args.get("video"), out), threads, options,
-                   zoo=zoo_name if policy == "trained" else None, deterministic=det == "true", checkpoint=checkpoint)
+                   zoo=zoo_name if policy == "trained" else None, deterministic=args["deterministic"],
+                   checkpoint=checkpoint)
 
 
 def _report(actor, env, req: Request, title: str, render_episodes: int) -> dict[str, Any]:

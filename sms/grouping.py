@@ -1,4 +1,4 @@
-"""``python -m sms.grouping [body=<name>] [grouping=<strategy>] [<param>=<value> ...] [out=<dir>]``
+"""``python -m sms.grouping [body=<name>] [grouping=<strategy>] [grouping.params.<option>=<value> ...] [out=<dir>]``
 
 Computes one grouping (cached on disk like in training), prints a summary (group
 sizes, which muscles are together) and writes into ``out`` (default
@@ -12,8 +12,8 @@ sizes, which muscles are together) and writes into ``out`` (default
   :mod:`sms.modules.dynsyn`) ordered by group, the groups outlined.  Strategies
   that do not simulate the body get the similarity of one default rollout.
 
-``<param>`` is any option of the strategy's YAML (``sms/conf/grouping/<strategy>.yaml``),
-e.g. ``python -m sms.grouping body=sms_human grouping=dynsyn k=40``.
+``grouping.params.<option>`` is any option of the strategy's YAML (``sms/conf/grouping/<strategy>.yaml``), spelled
+as in training, e.g. ``python -m sms.grouping body=sms_human grouping=dynsyn grouping.params.k=40``.
 """
 from __future__ import annotations
 
@@ -38,36 +38,33 @@ def strategy_defaults(strategy: str) -> dict[str, Any]:
     return dict(yaml.safe_load((files("sms.conf") / "grouping" / f"{strategy}.yaml").read_text())["params"] or {})
 
 
-def parse_args(argv: Sequence[str]) -> tuple[str, str, dict[str, Any], Path]:
-    """``(body, strategy, params, out)`` from ``key=value`` arguments; bad input exits 2 with one line."""
-    import yaml
+def _keys():
+    from sms import cli
 
+    return (cli.common("body", "sms_human"), cli.common("grouping"),
+            cli.common("grouping.params", help="an option of the strategy's YAML (sms/conf/grouping/<strategy>.yaml), "
+                       "e.g. grouping.params.k=40"),
+            cli.common("out", help="where grouping.yaml, summary.txt, body.png and similarity.png go (default: "
+                       "runs/groupings/<body>_<strategy>)"))
+
+
+def parse_args(argv: Sequence[str]) -> tuple[str, str, dict[str, Any], Path]:
+    """``(body, strategy, params, out)`` from ``key=value`` arguments (:mod:`sms.cli`); bad input exits 2 with one
+    line."""
+    from sms import cli
     from sms.envs.body import body_names
 
-    if any(a in ("-h", "--help") for a in argv):
-        print("usage: " + __doc__.strip().replace("``", ""))  # the usage and what it writes
-        print(f"\nstrategies: {', '.join(_conf_options('grouping'))}; bodies: {', '.join(body_names())}")
-        raise SystemExit(0)
-    args: dict[str, str] = {}
-    for a in argv:
-        if "=" not in a or a.startswith("-"):
-            cli_error(f"arguments are key=value, got {a!r}; e.g. body=myoarm_r grouping=dynsyn k=20")
-        key, value = a.split("=", 1)
-        args[key.removeprefix("grouping.params.")] = value
-    body = args.pop("body", "sms_human")
-    body = args.pop("body.name", body)
-    if body not in body_names() and not Path(body).is_file():
-        cli_error(f"unknown body {body!r} (not a registry name nor a file); valid choices: {', '.join(body_names())}")
-    strategy = args.pop("grouping", "dynsyn")
-    if strategy not in _conf_options("grouping"):
-        cli_error(f"unknown grouping {strategy!r}; valid choices: {', '.join(_conf_options('grouping'))}")
-    out = Path(args.pop("out", f"runs/groupings/{Path(body).stem}_{strategy}"))
+    args = cli.parse("sms.grouping", argv, _keys(), doc=__doc__ + f"\nstrategies: {', '.join(_conf_options('grouping'))}"
+                     f"; bodies: {', '.join(body_names())}",
+                     synopsis="[body=<name>] [grouping=<strategy>] [grouping.params.<option>=<value> ...] [out=<dir>]")
+    body, strategy = args["body"], args["grouping"]
+    out = Path(args.get("out") or f"runs/groupings/{Path(body).stem}_{strategy}")
     params = strategy_defaults(strategy)
-    for key, value in args.items():
+    for key, value in args["grouping.params"].items():
         if key not in params:
             valid = ", ".join(sorted(params)) or "none (this strategy has no options)"
-            cli_error(f"unknown option {key!r} of the {strategy} grouping; valid choices: {valid}, body, grouping, out")
-        params[key] = yaml.safe_load(value)
+            cli_error(f"unknown option {key!r} of the {strategy} grouping; valid choices: {valid}")
+        params[key] = value
     return body, strategy, params, out
 
 

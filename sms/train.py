@@ -79,8 +79,19 @@ _APPENDED = ("task", "experiment", "stage")
 
 def normalize_overrides(argv: list[str]) -> list[str]:
     """``task=``, ``experiment=`` and ``stage=`` as ``+task=``, ``+experiment=``, ``+stage=`` (Hydra's spelling for
-    a group or key outside the defaults); every other argument as it is."""
-    return [f"+{a}" if "=" in a and a.split("=", 1)[0] in _APPENDED else a for a in argv]
+    a group or key outside the defaults), and ``body=<an XML path>`` as ``body.name=<path>`` (``body=`` is a config
+    group of registry names; a file is the group's ``name`` key, as ``sms.evaluate body=<path>`` reads it); every
+    other argument as it is."""
+    out = []
+    for a in argv:
+        key, _, value = a.partition("=")
+        if _ and key in _APPENDED:
+            a = f"+{a}"
+        elif _ and key.lstrip("+") == "body" and value not in _conf_options("body") and (
+                value.lower().endswith(".xml") or "/" in value):
+            a = f"body.name={value}"
+        out.append(a)
+    return out
 
 
 def validate_overrides(argv: list[str]) -> None:

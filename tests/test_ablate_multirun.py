@@ -88,7 +88,7 @@ def test_multirun_sweep_reads_into_one_row_per_strategy_and_a_plot(sweep, capsys
     # rows come from each run's config.yaml, not from directory names
     for i, p in enumerate(runs):
         p.rename(root / f"run{i}")
-    renamed = ablate.main([str(root), "--out", str(cwd / "renamed")])
+    renamed = ablate.main([str(root), f"out={cwd / 'renamed'}"])
     assert [(r["strategy"], r["seeds"], r["final_return"]) for r in renamed["rows"]] == \
         [(r["strategy"], r["seeds"], r["final_return"]) for r in result["rows"]]
 
@@ -111,7 +111,8 @@ def test_notebook_shows_groups_and_the_ablation_of_the_sweep(sweep, tmp_path, ru
     root = cwd / "multirun" / "reach" / "abl"
     nb = run_notebook("grouping", {
         "SMS_SWEEP_DIR": str(root), "SMS_OUT": str(tmp_path / "nb"), "SMS_BODY": "myoarm_r", "SMS_GROUPING": "dynsyn",
-        "SMS_K": "8", "SMS_GROUPING_ARGS": "frames=300 window=50 seeds=2", "SMS_CACHE_DIR": str(tmp_path / "cache")})
+        "SMS_K": "8", "SMS_GROUPING_ARGS": "grouping.params.frames=300 grouping.params.window=50 grouping.params.seeds=2",
+        "SMS_CACHE_DIR": str(tmp_path / "cache")})
     shown = json.loads((tmp_path / "nb" / "grouping_notebook.json").read_text())
     assert shown["k"] == 8 and len(shown["sizes"]) == 8 and sum(shown["sizes"]) == 63
     assert sorted(u for units in shown["groups"].values() for u in units) == sorted(

@@ -20,7 +20,7 @@ def run(*args):
 
 def test_describe_myolegs(tmp_path):
     xml = tmp_path / "out" / "myolegs.xml"
-    result = run("body=myolegs", "--xml", str(xml))
+    result = run("body=myolegs", f"xml={xml}")
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1  # one JSON object, nothing else on stdout
@@ -41,7 +41,7 @@ def test_describe_myolegs(tmp_path):
 
 def test_describe_unknown_body(tmp_path):
     xml = tmp_path / "never.xml"
-    result = run("body=nobody", "--xml", str(xml))
+    result = run("body=nobody", f"xml={xml}")
     assert result.returncode == 2
     assert result.stdout == ""
     lines = result.stderr.strip().splitlines()
@@ -54,9 +54,10 @@ def test_describe_unreadable_file_and_bad_options(tmp_path, capsys):
     broken = tmp_path / "broken.xml"
     broken.write_text("<mujoco><worldbody>")
     cases = (
-        (["--body", str(broken)], str(broken)),
-        ([f"--body={tmp_path / 'absent.xml'}"], "does not exist"),
-        (["colour=red"], "colour"),
+        ([f"body={broken}"], str(broken)),
+        ([f"body={tmp_path / 'absent.xml'}"], "does not exist"),
+        (["colour=red"], "unknown key 'colour'; valid keys: body, xml"),
+        (["--body", "myolegs"], "not flags: got '--body', use body=VALUE"),
     )
     for argv, expected in cases:
         with pytest.raises(SystemExit) as info:
@@ -64,13 +65,6 @@ def test_describe_unreadable_file_and_bad_options(tmp_path, capsys):
         assert info.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], err
-
-
-def test_describe_accepts_both_spellings():
-    options = {"body": "sms_human", "xml": None}
-    assert describe.parse_args(["body=myolegs"], options, "x").body == "myolegs"
-    assert describe.parse_args(["--body", "myolegs", "xml=a.xml"], options, "x").xml == "a.xml"
-    assert describe.parse_args([], options, "x").body == "sms_human"
 
 
 def test_demo_writes_a_picture(tmp_path, capsys):

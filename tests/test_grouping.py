@@ -407,8 +407,9 @@ def test_grouping_cli_writes_summary_picture_and_similarity(tmp_path, capsys):
     from sms import grouping as cli
 
     out = tmp_path / "out"
-    res = cli.main(["body=myoarm_r", "grouping=dynsyn", "k=8", "frames=300", "window=50", "seeds=2",
-                    f"cache_dir={tmp_path / 'cache'}", f"out={out}"])
+    gp = "grouping.params."
+    res = cli.main(["body=myoarm_r", "grouping=dynsyn", f"{gp}k=8", f"{gp}frames=300", f"{gp}window=50",
+                    f"{gp}seeds=2", f"{gp}cache_dir={tmp_path / 'cache'}", f"out={out}"])
     text = capsys.readouterr().out
     assert "63 units in 8 groups" in text and "DELT1" in text
     g = res["grouping"]
@@ -420,16 +421,20 @@ def test_grouping_cli_writes_summary_picture_and_similarity(tmp_path, capsys):
     assert img.ndim == 3 and img.shape[1] == 2 * img.shape[0] * 4 // 5  # two 400x500 views
     assert len({tuple(px) for px in img.reshape(-1, img.shape[-1])[::7].tolist()}) > 50  # not a blank frame
     # a strategy without a rollout of its own still gets a similarity plot; the file strategy loads the output
-    res = cli.main(["body=myoarm_r", "grouping=file", f"path={out / 'grouping.yaml'}", f"out={tmp_path / 'o2'}"])
+    res = cli.main(["body=myoarm_r", "grouping=file", f"grouping.params.path={out / 'grouping.yaml'}",
+                    f"out={tmp_path / 'o2'}"])
     assert torch.equal(res["grouping"].group_index, g.group_index)
     assert (tmp_path / "o2" / "similarity.png").is_file()
 
 
 @pytest.mark.parametrize("args,needle", [
     (["grouping=dynsin"], "unknown grouping 'dynsin'; valid choices: anatomical, dynsyn, dynsyn+anatomy"),
-    (["grouping=dynsyn", "kk=3"], "unknown option 'kk' of the dynsyn grouping; valid choices: cache, cache_dir"),
+    (["grouping=dynsyn", "grouping.params.kk=3"], "unknown option 'kk' of the dynsyn grouping; valid choices: cache, "
+                                                  "cache_dir"),
+    (["grouping=dynsyn", "k=3"], "unknown key 'k'; valid keys: body, grouping, grouping.params.<option>, out"),
+    (["--k", "3"], "not flags: got '--k', use key=value"),
     (["body=nobody"], "unknown body 'nobody'"),
-    (["grouping=dynsyn", "body=myoarm_r", "k=500"], "k must be an integer between 1 and 63"),
+    (["grouping=dynsyn", "body=myoarm_r", "grouping.params.k=500"], "k must be an integer between 1 and 63"),
     (["grouping=file", "body=myoarm_r"], "needs path="),
 ])
 def test_grouping_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, args, needle):
@@ -451,7 +456,7 @@ def test_grouping_cli_names_a_missing_unit_of_a_hand_edited_file(tmp_path, capsy
     path = tmp_path / "g.yaml"
     path.write_text(yaml.safe_dump({("DELTX" if u == "DELT2" else u): "a" for u in arm}))
     with pytest.raises(SystemExit) as exc:
-        cli.main(["body=myoarm_r", "grouping=file", f"path={path}", f"out={tmp_path / 'out'}"])
+        cli.main(["body=myoarm_r", "grouping=file", f"grouping.params.path={path}", f"out={tmp_path / 'out'}"])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown units (not in the model): DELTX" in err[0] and "without a group: DELT2" in err[0]
@@ -491,7 +496,7 @@ def test_ablate_table_and_plot_from_run_directories(tmp_path, capsys):
     assert (tmp_path / "ablation.csv").read_text().count("\n") == 4
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
     assert "frames to success ≥ 0.20" in capsys.readouterr().out
-    res = ablate.main([str(tmp_path), "--threshold", "0.45", "--out", str(tmp_path / "t")])
+    res = ablate.main([str(tmp_path), "threshold=0.45", f"out={tmp_path / 't'}"])
     assert {r["strategy"]: r["reached"] for r in res["rows"]} == {"none": 0, "dynsyn": 1, "random": 0}
 
 
@@ -499,11 +504,22 @@ def test_ablate_bad_input_exits_2(tmp_path, capsys):
     from sms import ablate
 
     for argv, needle in (([str(tmp_path / "nope")], "does not exist"), ([str(tmp_path)], "no run directories"),
-                         ([str(tmp_path), "--run", "--strategies", "none,dynsin"], "unknown strategy 'dynsin'")):
+                         ([str(tmp_path), "run=true", "strategies=[none,dynsin]"], "unknown strategy 'dynsin'"),
+                         ([str(tmp_path), "strategies=none,dynsyn"], "is a sweep; one value per key"),
+                         ([str(tmp_path), "seeds=[0,x]"], "seeds takes a list of integers"),
+                         ([str(tmp_path), "--run"], "not flags: got '--run', use run=VALUE"),
+                         ([str(tmp_path), "k=3"], "unknown key 'k'; valid keys: dir, run, strategies, seeds, "
+                                                  "frames, grouping.params.k"),
+                         ([str(tmp_path), "optim.lr=1e-3"], "'optim.lr=1e-3' is a training key: it applies to "
+                                                            "the runs of run=true only"),
+                         ([str(tmp_path), "run=true", "optim.bogus=1"], "a training key of the sweep"),
+                         ([str(tmp_path), "run=true", "optim.batch_size=0"], "optim.batch_size must be at least 1")):
         with pytest.raises(SystemExit) as exc:
             ablate.main(argv)
         assert exc.value.code == 2
-        assert needle in capsys.readouterr().err
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and needle in err[0], (argv, err)
+    assert not list(tmp_path.iterdir())  # nothing trained, nothing written
 
 
 def test_ablate_reads_runs_without_episodes_warns_on_duplicates_and_rejects_a_broken_run(tmp_path, capsys):
@@ -524,7 +540,7 @@ def test_ablate_reads_runs_without_episodes_warns_on_duplicates_and_rejects_a_br
     assert "warning: none seed 0: 2 runs below" in err
     hist.write_text("[{")  # a broken run: one line naming it, exit 2
     with pytest.raises(SystemExit) as exc:
-        ablate.main([str(tmp_path), "--out", str(tmp_path / "t")])
+        ablate.main([str(tmp_path), f"out={tmp_path / 't'}"])
     assert exc.value.code == 2 and not (tmp_path / "t").exists()
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and "dynsyn-0: unreadable run directory" in err[0]

@@ -88,7 +88,7 @@ def test_parallel_env_workers_get_one_thread_and_the_parent_its_own():
 def test_evaluate_rejects_a_bad_thread_count(capsys):
     import sms.evaluate
 
-    for value, needle in (("0", "threads must be at least 1"), ("two", "must be integers")):
+    for value, needle in (("0", "threads must be at least 1"), ("two", "threads must be an integer")):
         with pytest.raises(SystemExit) as info:
             sms.evaluate.main(["+task=walk", "policy=reference", f"threads={value}"])
         assert info.value.code == 2 and needle in capsys.readouterr().err

@@ -153,23 +153,24 @@ def test_publish_writes_a_complete_entry_refuses_an_existing_name_and_replace_ke
     from sms.zoo.__main__ import main
 
     root = tmp_path / "zoo"
-    main(["publish", str(trained_run), "--name", "tiny", "--episodes", "2", "--zoo-dir", str(root)])
+    main(["publish", str(trained_run), "name=tiny", "episodes=2", f"zoo_dir={root}",
+          "description=reaches, (a test) [tiny]"])
     entry = zoo.resolve("reach/tiny", root)
     m = entry.manifest
     assert set(zoo.MANIFEST_KEYS) <= set(m) and m["frames"] == 40 and m["updates"] > 0
     assert m["evaluation"]["episodes"] == 2 and len(m["evaluation"]["returns"]) == 2
-    assert m["parent"] is None and m["history"] == []
+    assert m["parent"] is None and m["history"] == [] and m["description"] == "reaches, (a test) [tiny]"
     assert any("collector.total_frames=40" in c for c in m["commands"])
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
-        main(["publish", str(trained_run), "--name", "tiny", "--zoo-dir", str(root)])
+        main(["publish", str(trained_run), "name=tiny", f"zoo_dir={root}"])
     assert e.value.code == 2 and "exists" in _err_line(capsys)[0]
     assert zoo.resolve("reach/tiny", root).manifest == m  # untouched
-    main(["publish", str(trained_run), "--name", "tiny", "--episodes", "1", "--replace", "--why", "a test",
-          "--zoo-dir", str(root)])
+    main(["publish", str(trained_run), "name=tiny", "episodes=1", "replace=true", "why=a test, again",
+          f"zoo_dir={root}"])
     m2 = zoo.resolve("reach/tiny", root).manifest
     assert m2["evaluation"]["episodes"] == 1
-    assert m2["history"][0]["replaced_because"] == "a test"
+    assert m2["history"][0]["replaced_because"] == "a test, again"
     assert m2["history"][0]["evaluation"] == m["evaluation"]
     assert sorted(p.name for p in (root / "reach").iterdir()) == ["tiny"]  # no temporary folder left
 
@@ -200,7 +201,7 @@ def test_publish_refuses_in_one_line_and_writes_nothing(case, trained_run, tmp_p
     root = tmp_path / "zoo"
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
-        main(["publish", str(run), "--name", name, "--episodes", "1", "--zoo-dir", str(root)])
+        main(["publish", str(run), f"name={name}", "episodes=1", f"zoo_dir={root}"])
     assert e.value.code == 2
     lines = _err_line(capsys)
     assert len(lines) == 1 and lines[0].startswith("error: "), lines
@@ -212,7 +213,7 @@ def test_zoo_list_prints_every_entry_and_a_bad_command_is_one_line(capsys):
 
     main(["list"])
     out = capsys.readouterr().out
-    main(["list", "--markdown"])
+    main(["list", "markdown=true"])
     md = capsys.readouterr().out.splitlines()
     assert len(md) == len(ENTRIES) + 2 and all(line.startswith("|") for line in md)
     for name in ENTRIES:
@@ -221,6 +222,9 @@ def test_zoo_list_prints_every_entry_and_a_bad_command_is_one_line(capsys):
     with pytest.raises(SystemExit) as e:
         main(["lsit"])
     assert e.value.code == 2 and "valid choices: list, publish" in _err_line(capsys)[0]
+    with pytest.raises(SystemExit) as e:
+        main(["list", "--markdown"])
+    assert e.value.code == 2 and "not flags: got '--markdown', use markdown=VALUE" in _err_line(capsys)[0]
 
 
 # ------------------------------------------------------------------ use an entry

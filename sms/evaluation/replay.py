@@ -1,14 +1,14 @@
 """Kinematic replay of a task's motion reference: the sanity check of the whole measurement chain.
 
-    python -m sms.evaluate +task=walk policy=reference [episodes=3] [stage=2] [out=DIR] [video=PATH|none]
-        [+task.options.cadence_scale=1.22]
+    python -m sms.evaluate task=walk policy=reference [episodes=3] [stage=2] [out=DIR] [video=PATH|none]
+        [task.options.cadence_scale=1.22]
 
 At every control step the physics is set to the reference frame (joint angles,
 pelvis pose, velocities) and forwarded (no integration: contacts and touch
 sensors are computed for the pose), then the task records what it records for
 a trained policy.  The measured speed and cycle must be the clip's and the
-tracking errors about zero.  ``+task.options.NAME=VALUE`` builds the task with
-that option (the value read as YAML: ``1.22`` is a number).  Prints one JSON object and writes
+tracking errors about zero.  ``task.options.NAME=VALUE`` builds the task with
+that option (the value parsed as every command-line value is, :mod:`sms.cli`: ``1.22`` is a number).  Prints one JSON object and writes
 ``metrics.json``, the task's figures and ``episode.mp4`` (the first episode; ``video=`` as
 for a trained policy) into ``out`` (default ``runs/<task>/reference``).
 """
@@ -80,24 +80,20 @@ def _render(env, task) -> np.ndarray:
 
 
 def main_reference(task: str, episodes: int = 1, stage: int | None = None, out: str | Path | None = None,
-                   video: str | Path | None = None, options: dict[str, str] | None = None,
+                   video: str | Path | None = None, options: dict[str, Any] | None = None,
                    body: str | None = None) -> None:
-    """``python -m sms.evaluate +task=... policy=reference``: replay, then write ``metrics.json`` (and the
+    """``python -m sms.evaluate task=... policy=reference``: replay, then write ``metrics.json`` (and the
     task's figures) into ``out`` (default ``runs/<task>/reference``) and the first episode's video to
     ``video`` (None: no video; ``sms.evaluate`` checks the path and defaults it to ``out/episode.mp4``),
-    on ``body`` (None: the task's default)."""
-    import yaml
-
+    on ``body`` (None: the task's default); ``options``: the task's build options, values parsed (the command
+    line's Hydra grammar)."""
     from sms.envs.reference import ReferenceError
     from sms.evaluation import write_metrics
     from sms.registry import UnknownOptionError
 
     out_dir = Path(out) if out else Path("runs") / task / "reference"
     frames: list | None = [] if video is not None else None
-    try:
-        opts = {k: yaml.safe_load(v) for k, v in (options or {}).items()}
-    except yaml.YAMLError as exc:
-        cli_error(f"task options must be YAML values ({' '.join(str(exc).split())})")
+    opts = dict(options or {})
     taken = sorted(set(opts) & {"body", "stage", "seed"})
     if taken:
         cli_error(f"task.options.{taken[0]} is not a task option (body=NAME and stage=N are arguments of "

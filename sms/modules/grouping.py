@@ -338,7 +338,8 @@ def load_grouping_file(path: str | Path, muscle_names: Sequence[str]) -> Groupin
 def file_grouping(muscle_names: list[str], regions: list[str] | None = None, path: str | None = None) -> Grouping:
     """The grouping stored in a YAML/JSON file (``path``), checked against the unit names."""
     if path is None:
-        raise ValueError("the 'file' grouping needs path=<yaml or json file>")
+        raise ValueError("the 'file' grouping needs path=<yaml or json file> (grouping.params.path=, or "
+                         "grouping.file= in training)")
     return load_grouping_file(path, muscle_names)
 
 

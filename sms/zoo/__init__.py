@@ -16,7 +16,7 @@ An entry ``sms/zoo/<task>/<name>/`` holds
   same name measured and why they were replaced.
 
 Use one: ``python -m sms.evaluate zoo=walk/stand``, ``python -m sms.train ... init_from=zoo:walk/stand``;
-``python -m sms.zoo list`` prints the table and ``python -m sms.zoo publish RUN_DIR --name NAME`` adds one
+``python -m sms.zoo list`` prints the table and ``python -m sms.zoo publish RUN_DIR name=NAME`` adds one
 (:mod:`sms.zoo.__main__`).
 """
 from __future__ import annotations
@@ -187,7 +187,7 @@ def format_table(root: Path | None = None, markdown: bool = False) -> str:
                      f"{m['frames']:,}", f"{m['cpu_s'] / 3600:.2f}", f"{lin.get('frames', m['frames']):,}",
                      f"{lin.get('cpu_s', m['cpu_s']) / 3600:.2f}", f"`{watch}`" if markdown else watch))
     if len(rows) == 1:
-        return "the zoo is empty (python -m sms.zoo publish RUN_DIR --name NAME adds an entry)"
+        return "the zoo is empty (python -m sms.zoo publish RUN_DIR name=NAME adds an entry)"
     if markdown:
         lines = ["| " + " | ".join(r) + " |" for r in rows]
         lines.insert(1, "|" + "---|" * len(rows[0]))

@@ -1,17 +1,17 @@
-"""``python -m sms.zoo list [--markdown]`` | ``python -m sms.zoo publish RUN_DIR --name NAME [--episodes 10] [--replace --why TEXT]
-[--video PATH] [--description TEXT]``
+"""``python -m sms.zoo list [markdown=true]`` | ``python -m sms.zoo publish RUN_DIR name=NAME [episodes=10]
+[replace=true why=TEXT] [video=PATH] [description=TEXT]``
 
-``list`` prints the table of the zoo's entries (:func:`sms.zoo.format_table`).  ``publish`` evaluates the latest
-checkpoint of a training run (deterministic, ``--episodes`` episodes, the run's seed, at the checkpoint's stage,
+A command, then ``key=value`` as for every entry point (:mod:`sms.cli`; ``python -m sms.zoo publish --help`` lists
+the keys).  ``list`` prints the table of the zoo's entries (:func:`sms.zoo.format_table`).  ``publish`` evaluates
+the latest checkpoint of a training run (deterministic, ``episodes`` episodes, the run's seed, at the checkpoint's stage,
 as ``python -m sms.evaluate RUN_DIR`` does), then writes ``sms/zoo/<task>/<NAME>/`` (weights, config, manifest;
 :mod:`sms.zoo`) into a temporary folder renamed into place.  It refuses, with one line and exit code 2 and nothing
 written, a run whose config does not resolve, a checkpoint that does not load, an evaluation that fails or gives
-a non-finite return, a bad name, and a name that exists (unless ``--replace``, which keeps the old entry's
-evaluation in the new manifest's ``history`` with ``--why``).
+a non-finite return, a bad name, and a name that exists (unless ``replace=true``, which keeps the old entry's
+evaluation in the new manifest's ``history`` with ``why``).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shutil
@@ -173,36 +173,52 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
     return target
 
 
+def _keys(command: str):
+    from sms import cli
+
+    if command == "list":
+        return (cli.Key("markdown", False, "as a Markdown table (the README's)", bool),)
+    return (
+        cli.common("run_dir", help="the training run whose latest checkpoint is published; a bare path is run_dir="),
+        cli.Key("name", cli.REQUIRED, "the entry's name within its task: sms/zoo/<task>/<name>"),
+        cli.Key("episodes", 10, "deterministic evaluation episodes recorded in the manifest", int, cli.positive),
+        cli.Key("replace", False, "replace an existing entry of that name (its evaluation kept in history)", bool),
+        cli.Key("why", cli.REQUIRED, "why an existing entry is replaced (kept in its history; free text)", text=True),
+        cli.Key("video", cli.REQUIRED, "a video of the first evaluation episode (.mp4 or .gif)"),
+        cli.Key("description", "", "what the policy does, in a line (free text)", text=True),
+        cli.Key("zoo_dir", cli.REQUIRED, "the zoo to publish into (default: the package's sms/zoo)"),
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m sms.zoo", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="command")
-    lst = sub.add_parser("list", help="the table of entries")
-    lst.add_argument("--markdown", action="store_true", help="as a Markdown table (the README's)")
-    pub = sub.add_parser("publish", help="evaluate a run and add it to the zoo")
-    pub.add_argument("run_dir", type=Path)
-    pub.add_argument("--name", required=True)
-    pub.add_argument("--episodes", type=int, default=10)
-    pub.add_argument("--replace", action="store_true")
-    pub.add_argument("--why", default=None, help="why an existing entry is replaced (kept in its history)")
-    pub.add_argument("--video", type=Path, default=None, help="a video of the first episode (.mp4 or .gif)")
-    pub.add_argument("--description", default="", help="what the policy does, in a line")
-    pub.add_argument("--zoo-dir", type=Path, default=None, help=argparse.SUPPRESS)  # (tests)
+    from sms import cli
+
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("list", "publish", "-h", "--help"):
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__.replace("``", ""))
+        raise SystemExit(0)
+    if not argv or argv[0] not in ("list", "publish"):
         cli_error(f"unknown command {argv[0] if argv else '(none)'!r}; valid choices: list, publish")
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:
-        raise SystemExit(2 if e.code else 0) from None
-    if args.command == "list":
+    command, rest = argv[0], argv[1:]
+    synopsis = {"list": "list [markdown=true]",
+                "publish": "publish RUN_DIR name=NAME [episodes=10] [replace=true why=TEXT] [video=PATH] "
+                           "[description=TEXT]"}[command]
+    args = cli.parse(f"sms.zoo {command}", rest, _keys(command), synopsis=synopsis, doc=__doc__,
+                     positional="run_dir" if command == "publish" else None)
+    if command == "list":
         from sms import zoo
 
-        print(zoo.format_table(markdown=args.markdown))
+        print(zoo.format_table(markdown=args["markdown"]))
         return
-    if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
-        cli_error(f"--video must end in .mp4 or .gif, got {str(args.video)!r}")
-    target = publish(args.run_dir, args.name, episodes=args.episodes, replace=args.replace, why=args.why,
-                     video=args.video, description=args.description, root=args.zoo_dir)
+    for key in ("run_dir", "name"):
+        if key not in args:
+            cli_error(f"publish needs {key}=: {synopsis}")
+    video = Path(args["video"]) if "video" in args else None
+    if video is not None and video.suffix.lower() not in (".mp4", ".gif"):
+        cli_error(f"video must end in .mp4 or .gif, got {str(video)!r}")
+    target = publish(Path(args["run_dir"]), args["name"], episodes=args["episodes"], replace=args["replace"],
+                     why=args.get("why"), video=video, description=args["description"],
+                     root=Path(args["zoo_dir"]) if "zoo_dir" in args else None)
     m = json.loads((target / "manifest.json").read_text())
     print(json.dumps({"entry": m["name"], "path": str(target), "return": m["evaluation"]["return"],
                       "length": m["evaluation"]["length"], "success": m["evaluation"]["success"],
