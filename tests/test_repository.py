@@ -56,3 +56,22 @@ def test_every_release_has_its_tag():
         pytest.skip("this clone has no tags (git fetch --tags)")
     missing = [f"v{v}" for v, _ in _releases() if f"v{v}" not in tags]
     assert not missing, f"releases without a tag: {missing}"
+
+
+def test_readme_shows_what_is_learned_and_cites_the_paper():
+    """The status box under the title names every zoo entry; the zoo table is the one ``sms.zoo list`` prints; the
+    paper is cited with BibTeX; RESULTS.md names no issue numbers and no machine's paths."""
+    from sms import zoo
+
+    readme = (ROOT / "README.md").read_text()
+    status = readme.split("\n## ", 1)[0]
+    assert "**Status" in status
+    for name in zoo.entry_names():
+        assert f"`{name}`" in status, f"the README's status box does not name the zoo entry {name}"
+    marker = "<!-- zoo table: python -m sms.zoo list markdown=true -->\n"
+    table = readme.split(marker, 1)[1].split("\n\n", 1)[0].strip()
+    assert table == zoo.format_table(markdown=True).strip(), "README's zoo table is stale: regenerate it"
+    assert "@article{" in readme and "arXiv:2506.00071" in readme
+    results = (ROOT / "RESULTS.md").read_text()
+    assert not re.search(r"\bissues? #?\d+\b", results, re.I)
+    assert not re.search(r"/tmp/|/work/|/home/|\.venv/lib", results)
