@@ -128,6 +128,9 @@ def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]
             "c_physics_world_steps_per_s": c_rate * substeps,
             "composer_env_control_steps_per_s": composer_rate,
             "warp_env_over_composer_env": env_rate * n / composer_rate,
+            # how the step and the reset ran: "replayed" (recorded graphs), or "launched (why)" where warp could
+            # not record them (a fallback is slower: it must be seen)
+            "capture": env.physics.capture_state,
         })
         env.close()
     comp.close()
@@ -168,11 +171,12 @@ def main(argv=None) -> dict:
     for task in tasks:
         rows.extend(measure(task, worlds, args.steps, args.device))
     print(f"{'task':6s} {'N':>5s} {'warp phys world-steps/s':>24s} {'warp env ctrl/s':>16s} "
-          f"{'C world-steps/s':>16s} {'composer ctrl/s':>16s} {'warp/composer':>14s}")
+          f"{'C world-steps/s':>16s} {'composer ctrl/s':>16s} {'warp/composer':>14s}  graphs (step, reset)")
     for r in rows:
         print(f"{r['task']:6s} {r['worlds']:5d} {r['warp_physics_world_steps_per_s']:24.0f} "
               f"{r['warp_env_control_steps_per_s']:16.1f} {r['c_physics_world_steps_per_s']:16.0f} "
-              f"{r['composer_env_control_steps_per_s']:16.1f} {r['warp_env_over_composer_env']:14.2f}")
+              f"{r['composer_env_control_steps_per_s']:16.1f} {r['warp_env_over_composer_env']:14.2f}  "
+              f"{r['capture']['step']}, {r['capture']['reset']}")
     out = {"figure": "warp_scaling", "rows": rows}
     print(json.dumps(out))
     return out

@@ -362,17 +362,23 @@ def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
     assert e.value.code == 2
 
 
-def test_captured_steps_replay_the_same_numbers_as_launches():
-    """``capture=True`` (the default) replays recorded warp graphs after the first step; ``False`` launches
-    kernel by kernel: bit-identical rollouts, and only the first records graphs."""
+def test_captured_steps_and_resets_replay_the_same_numbers_as_launches():
+    """``capture=True`` (the default) replays recorded warp graphs after the first step, the first reset and the
+    first forward after it (the reset reading a persistent mask: a partial reset replays it with another mask);
+    ``False`` launches kernel by kernel: bit-identical rollouts, and only the first records graphs."""
     envs = [make_warp_env("walk", body="myolegs", num_worlds=2, seed=1, capture=c, device=DEVICE)
             for c in (True, False)]
-    actions = torch.rand(4, 2, envs[0].n_units, generator=torch.Generator().manual_seed(3))
-    captured, launched = (_drive(e, actions) for e in envs)
+    actions = torch.rand(5, 2, envs[0].n_units, generator=torch.Generator().manual_seed(3))
+    captured, launched = (_drive(e, actions, reset_world_at=(3, 1)) for e in envs)
     for k, (x, y) in enumerate(zip(captured, launched)):
         assert (x == y).all(), k
     assert envs[0].physics._graphs and not envs[1].physics._graphs
+    assert envs[0].physics._reset_graph and envs[0].physics._forward_graph
+    assert not envs[1].physics._reset_graph and not envs[1].physics._forward_graph
+    assert envs[0].physics.capture_state == {"step": "replayed", "reset": "replayed"}
+    assert envs[1].physics.capture_state == {"step": "launched", "reset": "launched"}
     assert float(captured[-1]["observation", "touch"].abs().max()) > 0  # (touch survives the captured step1)
+    assert not torch.equal(captured[3]["observation", "joint_pos"][1], captured[2]["observation", "joint_pos"][1])
     for e in envs:
         e.close()
 

@@ -125,9 +125,15 @@ class WarpPhysics:
         nefc = int(mjdata.nefc) if mjdata is not None else 0
         self.nconmax = int(nconmax) if nconmax else max(4 * ncon, 64)
         self.njmax = int(njmax) if njmax else max(4 * nefc, 256)
-        # on a GPU, warp launches on torch's current stream: the torch reads and writes of the views and the
-        # kernels are ordered without synchronising (CPU: one stream)
-        self._stream = wp.stream_from_torch(self.device) if self.device.type == "cuda" else None
+        # on a GPU, warp launches on a stream of its own, created by torch: CUDA cannot record a graph on the
+        # legacy default stream (torch's current stream unless a program sets another; warp issue #1266).  Every
+        # torch operation inside this object's scope (:meth:`_scope`) runs on that stream too, and the scope orders
+        # it after torch's current stream on entry and before it on exit (device-side waits, no host sync)
+        if self.device.type == "cuda":
+            self._torch_stream = torch.cuda.Stream(device=self.device)
+            self._stream = wp.stream_from_torch(self._torch_stream)
+        else:
+            self._torch_stream = self._stream = None
         with self._scope():
             self.model = mjw.put_model(mjmodel)
             if deterministic:
@@ -137,6 +143,13 @@ class WarpPhysics:
         self.capture = bool(capture)
         self.capture_error: str | None = None  # why capture was given up (see :meth:`step`)
         self._graphs: dict[tuple[int, bool], tuple] = {}
+        # the reset and the forward after it, recorded once too (:meth:`reset_worlds`, :meth:`after_reset`): the
+        # reset reads a mask that persists, written before each replay; None: not recorded yet, False: given up
+        self._reset_graph = self._forward_graph = None
+        self.reset_capture_error: str | None = None
+        with self._scope():
+            self._reset_mask = wp.zeros(self.num_worlds, dtype=wp.bool)
+        self._reset_mask_view = wp.to_torch(self._reset_mask)
         self.timestep = float(mjmodel.opt.timestep)
         import mujoco
 
@@ -149,14 +162,41 @@ class WarpPhysics:
                             if hasattr(flags, bit)]
 
     def _scope(self):
-        """Warp's device (and, on a GPU, torch's stream) for the launches inside."""
+        """Warp's device and, on a GPU, this object's stream, for warp's launches and torch's operations inside;
+        on a GPU the stream first waits for torch's current stream, and torch's current stream waits for it at
+        the end (the order of a program that uses the views, without a host synchronisation)."""
         import contextlib
 
         stack = contextlib.ExitStack()
         stack.enter_context(self._wp.ScopedDevice(self.wp_device))
         if self._stream is not None:
+            outside = torch.cuda.current_stream(self.device)
+            self._torch_stream.wait_stream(outside)
+            stack.callback(outside.wait_stream, self._torch_stream)  # (runs last: after the stream scopes close)
+            stack.enter_context(torch.cuda.stream(self._torch_stream))
             stack.enter_context(self._wp.ScopedStream(self._stream))
         return stack
+
+    @property
+    def capture_state(self) -> dict[str, str]:
+        """How each part runs: ``step``, ``reset`` (``reset_data`` and the forward after it): ``replayed`` (recorded
+        graphs), ``launched`` (kernel by kernel: ``capture=False``), ``not recorded yet``, or ``launched (<why capture
+        was given up>)`` (what a benchmark prints, so that a fallback is seen)."""
+        def state(graphs_ready: bool, error: str | None) -> str:
+            if not self.capture:
+                return f"launched ({error})" if error else "launched"
+            if error:
+                return f"launched ({error})"
+            return "replayed" if graphs_ready else "not recorded yet"
+
+        return {"step": state(bool(self._graphs), self.capture_error),
+                "reset": state(bool(self._reset_graph), self.reset_capture_error)}
+
+    def _record(self, fn):
+        """A warp graph of the launches of ``fn`` (recorded, not run), on this object's device and stream."""
+        with self._wp.ScopedCapture(device=self.wp_device, stream=self._stream) as cap:
+            fn()
+        return cap.graph
 
     def view(self, name: str) -> torch.Tensor:
         """The data array ``name`` as a ``(num_worlds, ...)`` torch tensor sharing its memory (vec3: ``(..., 3)``);
@@ -171,27 +211,52 @@ class WarpPhysics:
         return v
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
-        """``mj_resetData`` of the worlds where ``mask`` (``(num_worlds,)`` bool) holds; the others are untouched."""
-        wp = self._wp
+        """``mj_resetData`` of the worlds where ``mask`` (``(num_worlds,)`` bool) holds; the others are untouched.
+
+        The mask is copied into a persistent array that ``reset_data`` reads, so with ``capture`` the call is
+        recorded once and replayed (as :meth:`step`; :attr:`capture_state`)."""
         with self._scope():
-            flags = wp.from_torch(mask.to(device=self.device, dtype=torch.bool).contiguous(), dtype=wp.bool)
-            self._mjw.reset_data(self.model, self.data, reset=flags)
+            self._reset_mask_view.copy_(mask.reshape(self.num_worlds).to(device=self.device, dtype=torch.bool))
+            self._replay_or_launch("_reset_graph", self._reset_data)
+
+    def _reset_data(self) -> None:
+        self._mjw.reset_data(self.model, self.data, reset=self._reset_mask)
+
+    def _forward_without_actuation(self) -> None:
+        opt = self.model.opt
+        flags = opt.disableflags
+        opt.disableflags = flags | int(self._mjw.DisableBit.ACTUATION)  # (read when the kernels are launched)
+        try:
+            self._mjw.forward(self.model, self.data)
+        finally:
+            opt.disableflags = flags
+
+    def _replay_or_launch(self, slot: str, fn) -> None:
+        """Inside the scope: replay the graph kept in ``slot`` (recording it after the first plain call), or
+        launch ``fn`` kernel by kernel (``capture=False``, or recording was given up: ``reset_capture_error``)."""
+        graph = getattr(self, slot)
+        if graph:
+            self._wp.capture_launch(graph)
+            return
+        fn()
+        if graph is None and self.capture and self.reset_capture_error is None:
+            try:
+                setattr(self, slot, self._record(fn))
+            except (NotImplementedError, RuntimeError) as exc:  # an operation warp cannot record here
+                self.reset_capture_error = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
+                self._reset_graph = self._forward_graph = False
+                log.warning("warp graph capture of the reset is not available for this scene on %s (%s): "
+                            "launching kernel by kernel", self.wp_device, self.reset_capture_error)
 
     def after_reset(self, mask: torch.Tensor | None = None) -> None:
         """``mj_forward`` of every world with actuation disabled, as dm_control's ``Physics.after_reset``: the
         derived quantities of the current states (the states themselves are unchanged).  In the worlds of
         ``mask`` (just reset) the actuator velocities are 0, as C MuJoCo leaves them after ``mj_resetData``
-        when actuation is disabled (mujoco_warp computes them anyway)."""
-        opt = self.model.opt
-        flags = opt.disableflags
-        opt.disableflags = flags | int(self._mjw.DisableBit.ACTUATION)
-        try:
-            with self._scope():
-                self._mjw.forward(self.model, self.data)
-        finally:
-            opt.disableflags = flags
-        if mask is not None:
-            self.view("actuator_velocity")[mask.to(self.device)] = 0.0
+        when actuation is disabled (mujoco_warp computes them anyway).  Recorded and replayed with ``capture``."""
+        with self._scope():
+            self._replay_or_launch("_forward_graph", self._forward_without_actuation)
+            if mask is not None:
+                self.view("actuator_velocity")[mask.to(self.device)] = 0.0
 
     def step(self, substeps: int, before_substep=None) -> None:
         """``substeps`` physics steps of every world, each ``mj_step2`` then ``mj_step1`` (dm_control's
@@ -268,13 +333,7 @@ class WarpPhysics:
 
     def _capture(self, n: int, per_substep: bool):
         """The graphs of one step (see :meth:`step`); capturing records the launches without running them."""
-        wp, mjw = self._wp, self._mjw
-
-        def record(fn):
-            with wp.ScopedCapture(device=self.wp_device, stream=self._stream) as cap:
-                fn()
-            return cap.graph
-
+        mjw, record = self._mjw, self._record
         with self._scope():
             tail = record(lambda: mjw.step1(self.model, self.data))
             if not per_substep:
