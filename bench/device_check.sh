@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The GPU check of the MuJoCo Warp backend (issue 20), one prepared script of under 8 minutes:
 #   1. the warp tests on cuda (SMS_WARP_DEVICE=cuda: the backend's own tests, their composer side on the CPU);
-#   2. `bench.warp` at 1,024 and 4,096 worlds (reach and walk on myolegs: physics, the env step);
+#   2. `bench.warp` at 1,024 and 4,096 worlds (reach and walk on myolegs: physics, the env step, a full reset from a
+#      bank of 1,024 starts, and whether the step and the reset ran as CUDA graphs);
 #   3. a 5-minute walk training on myolegs at 4,096 worlds with the many-worlds learner preset
 #      (`+experiment=many_worlds`), printing frames/s and the return curve (history.json).
 # On a machine without a CUDA GPU it says so in one line and exits 0; a missing dependency exits 1 naming it.
@@ -28,8 +29,8 @@ echo "== 1. warp tests on cuda"
 SMS_WARP_DEVICE=cuda timeout 150 "$PY" -m pytest -q -x tests/test_warp.py -k "partial or nan or check_env or delay" \
   2>&1 | tail -5 | tee "$OUT/tests.txt"
 echo "== 2. bench.warp at 1,024 and 4,096 worlds"
-timeout 120 "$PY" -m bench.warp --tasks reach,walk --worlds 1024,4096 --steps 20 --device cuda 2>&1 \
-  | tail -6 | tee "$OUT/bench_warp.txt"
+timeout 150 "$PY" -m bench.warp --tasks reach,walk --worlds 1024,4096 --steps 20 --device cuda --reset-bank 1024 \
+  2>&1 | tail -6 | tee "$OUT/bench_warp.txt"
 echo "== 3. walk on myolegs, 4,096 worlds, 5 minutes"
 timeout 420 "$PY" -m sms.train +task=walk body=myolegs +experiment=many_worlds device=cuda +stage=1 \
   run_dir="$OUT/walk" collector.max_seconds=300 logger.progress_bar=false 2>&1 | tail -3 | tee "$OUT/train.txt"

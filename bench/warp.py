@@ -66,7 +66,7 @@ def device_sync(device: str):
     return sync
 
 
-def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]:
+def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: int = 0) -> list[dict]:
     import mujoco
     import torch
 
@@ -106,7 +106,8 @@ def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]
     c_rate = _rate(c_step, steps)
     rows = []
     for n in worlds:
-        env = make_warp_env(task, stage=stage, body=body, num_worlds=n, seed=0, device=device, **options)
+        env = make_warp_env(task, stage=stage, body=body, num_worlds=n, seed=0, device=device,
+                            reset_bank=reset_bank, **options)
         wtd = env.reset()
         acts = action.expand(n, -1).clone().to(env.device)
 
@@ -120,6 +121,7 @@ def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]
         sync = device_sync(device)
         env_rate = _rate(warp_step, steps, sync)
         phys_rate = _rate(physics_step, steps, sync)
+        reset_rate = _rate(env.reset, 2, sync)  # (every world: the host path's worst case, a bank's one copy)
         rows.append({
             "task": task, "body": body or "default", "worlds": n, "substeps": substeps, "device": device,
             "warp_physics_world_steps_per_s": phys_rate * n * substeps,
@@ -128,6 +130,7 @@ def measure(task: str, worlds: list[int], steps: int, device: str) -> list[dict]
             "c_physics_world_steps_per_s": c_rate * substeps,
             "composer_env_control_steps_per_s": composer_rate,
             "warp_env_over_composer_env": env_rate * n / composer_rate,
+            "reset_bank": reset_bank, "warp_env_full_reset_ms": 1e3 / reset_rate,
             # how the step and the reset ran: "replayed" (recorded graphs), or "launched (why)" where warp could
             # not record them (a fallback is slower: it must be seen)
             "capture": env.physics.capture_state,
@@ -147,6 +150,8 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=5, help="timed control steps per figure")
     p.add_argument("--device", default="cpu", help="warp device: cpu, cuda or cuda:N")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--reset-bank", type=int, default=0,
+                   help="env.reset_bank of the warp envs (0: host resets, one world at a time)")
     args = p.parse_args(argv)
     from sms.registry import cli_error
 
@@ -160,6 +165,8 @@ def main(argv=None) -> dict:
         cli_error(f"--worlds must be comma-separated whole numbers, got {args.worlds!r}")
     if not worlds or min(worlds) < 1 or args.steps < 1:
         cli_error("--worlds must be at least 1 each and --steps at least 1")
+    if args.reset_bank < 0:
+        cli_error(f"--reset-bank must be 0 (host resets) or more, got {args.reset_bank}")
     from sms.envs.warp import INSTALL_HINT, warp_installed
 
     if not warp_installed():
@@ -169,7 +176,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     rows = []
     for task in tasks:
-        rows.extend(measure(task, worlds, args.steps, args.device))
+        rows.extend(measure(task, worlds, args.steps, args.device, args.reset_bank))
     print(f"{'task':6s} {'N':>5s} {'warp phys world-steps/s':>24s} {'warp env ctrl/s':>16s} "
           f"{'C world-steps/s':>16s} {'composer ctrl/s':>16s} {'warp/composer':>14s}  graphs (step, reset)")
     for r in rows:

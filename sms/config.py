@@ -42,6 +42,7 @@ class EnvConfig:
     backend: str = "composer"  # composer (C MuJoCo, one world per env) or warp (MuJoCo Warp: num_worlds at once)
     num_worlds: int = 1  # warp: worlds stepped at once on `device` (one batched env; composer: must be 1)
     deterministic: bool = False  # warp: MuJoCo Warp's deterministic kernels (opt.deterministic: every DeterminismType)
+    reset_bank: int = 0  # warp: 0 resets each world on the host; N samples N starts once and copies drawn ones in on the device
 
 
 @dataclasses.dataclass
@@ -246,6 +247,9 @@ def validate(cfg: TrainConfig) -> None:
         ("env.backend", cfg.env.backend, cfg.env.backend != "warp" or _warp_installed(),
          "composer, or warp once MuJoCo Warp is installed (.venv/bin/pip install '.[warp]')"),
         ("env.num_worlds", cfg.env.num_worlds, cfg.env.num_worlds >= 1, "at least 1"),
+        ("env.reset_bank", cfg.env.reset_bank, cfg.env.reset_bank >= 0, "0 (host resets) or more"),
+        ("env.reset_bank", cfg.env.reset_bank, cfg.env.backend == "warp" or cfg.env.reset_bank == 0,
+         "0 with env.backend=composer (a bank of starts is the warp backend's)"),
         ("env.num_worlds", cfg.env.num_worlds, cfg.env.backend == "warp" or cfg.env.num_worlds == 1,
          "1 with env.backend=composer (its option is env.num_envs; env.backend=warp steps env.num_worlds)"),
         ("env.num_envs", cfg.env.num_envs, cfg.env.backend != "warp" or cfg.env.num_envs == 1,

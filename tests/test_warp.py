@@ -9,6 +9,7 @@ The first warp env of a scene compiles kernels (~40 s for reach on this CPU; kep
 cache, ``~/.cache/warp``, for the next run).
 """
 import os
+import re
 import subprocess
 import sys
 
@@ -350,12 +351,14 @@ def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
 
     from bench import warp as bench_warp
 
-    out = bench_warp.main(["--tasks", "reach", "--worlds", "1,2", "--steps", "1"])
+    out = bench_warp.main(["--tasks", "reach", "--worlds", "1,2", "--steps", "1", "--reset-bank", "2"])
     rows = out["rows"]
     assert [r["worlds"] for r in rows] == [1, 2]
     for r in rows:
         assert r["warp_env_control_steps_per_s"] > 0 and r["c_physics_world_steps_per_s"] > 0
         assert r["warp_physics_world_steps_per_s"] == pytest.approx(r["warp_physics_control_steps_per_s"] * 10)
+        assert r["reset_bank"] == 2 and r["warp_env_full_reset_ms"] > 0
+        assert r["capture"] == {"step": "replayed", "reset": "replayed"}  # (what a GPU run must show too)
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["figure"] == "warp_scaling"
     with pytest.raises(SystemExit) as e:
         bench_warp.main(["--tasks", "swim"])
@@ -533,4 +536,58 @@ def test_env_deterministic_sets_mujoco_warps_determinism_and_reaches_the_physics
     for flag in ("false", "true"):
         cfg = _typed(["+task=reach", "run_dir=x", "env.backend=warp", "env.num_worlds=3", f"env.deterministic={flag}"])
         build.ENV_BACKENDS.get("warp")(cfg, None, True)
-        assert seen == {"num_worlds": 3, "deterministic": flag == "true"}
+        assert seen == {"num_worlds": 3, "deterministic": flag == "true", "reset_bank": 0}
+    cfg = _typed(["+task=reach", "run_dir=x", "env.backend=warp", "env.num_worlds=3", "env.reset_bank=7"])
+    build.ENV_BACKENDS.get("warp")(cfg, None, True)
+    assert seen["reset_bank"] == 7
+
+
+def test_a_reset_bank_starts_worlds_from_the_host_paths_starts_on_the_device():
+    """``reset_bank=N``: start ``k`` is world ``k``'s first episode of the host path (bit for bit: state, task state,
+    observation), every reset world draws one (``start_index``), a partial reset leaves the other worlds as they
+    are, and later resets draw other starts."""
+    host = make_warp_env("walk", body="myolegs", num_worlds=3, seed=7, device=DEVICE)
+    bank = make_warp_env("walk", body="myolegs", num_worlds=4, seed=7, device=DEVICE, reset_bank=3)
+    try:
+        first, td = host.reset(), bank.reset()
+        idx = bank.start_index.tolist()
+        assert all(0 <= i < 3 for i in idx)
+        for w, k in enumerate(idx):
+            for field in ("qpos", "qvel", "act", "ctrl"):
+                assert torch.equal(bank.physics.view(field)[w], host.physics.view(field)[k]), (field, w, k)
+            assert bank._batched.t[w] == host._batched.t[k] and torch.equal(bank._tone[w], host._tone[k])
+            assert torch.equal(td["observation", "joint_pos"][w], first["observation", "joint_pos"][k])
+        # a partial reset from the bank: world 1 only, the others untouched
+        actions = torch.rand(2, 4, bank.n_units, generator=torch.Generator().manual_seed(0))
+        for a in actions:
+            td["action", "excitation"] = a.to(bank.device)
+            td = bank.step(td)["next"]
+        before = bank.physics.view("qpos").clone()
+        mask = torch.tensor([False, True, False, False], device=bank.device)
+        bank.reset(TensorDict({"_reset": mask.reshape(4, 1)}, batch_size=[4], device=bank.device))
+        after = bank.physics.view("qpos")
+        assert torch.equal(after[~mask], before[~mask]) and not torch.equal(after[1], before[1])
+        assert torch.equal(after[1], host.physics.view("qpos")[int(bank.start_index[1])])
+        drawn = set(bank.start_index.tolist())
+        for _ in range(6):
+            bank.reset()
+            drawn |= set(bank.start_index.tolist())
+        assert drawn == {0, 1, 2}  # every start is drawn (4 worlds, 7 resets)
+    finally:
+        host.close()
+        bank.close()
+
+
+def test_env_reset_bank_is_validated():
+    """``env.reset_bank`` (passed to the env by the training's builder: the test above) is 0 or more, and 0 on the
+    composer backend."""
+    from sms.config import validate
+    from tests.test_reliability import _typed
+
+    validate(_typed(["+task=reach", "run_dir=x", "env.backend=warp", "env.num_worlds=2", "env.reset_bank=5"]))
+    for bad, needle in ((["env.reset_bank=-1", "env.backend=warp"], "env.reset_bank must be 0 (host resets) or more"),
+                        (["env.reset_bank=4"], "0 with env.backend=composer")):
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            validate(_typed(["+task=reach", "run_dir=x", *bad]))
+    with pytest.raises(ValueError, match="env.reset_bank must be 0"):
+        make_warp_env("reach", num_worlds=1, device=DEVICE, reset_bank=-2)

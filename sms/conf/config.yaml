@@ -32,6 +32,10 @@ env:
   deterministic: false  # warp: MuJoCo Warp's deterministic execution (opt.deterministic = DeterminismType.ALL: stable
                         # contact order, canonical constraint rows, order-invariant atomics): on a GPU the same
                         # run twice gives the same bits, at some speed; on a CPU's one thread it changes nothing
+  reset_bank: 0         # warp: 0 resets each reset world on the host, one at a time (the composer task's own
+                        # initialize_episode, ~3 ms a world); N > 0 samples N starts that way once per env build
+                        # and copies a uniformly drawn one into each reset world on the device (the starts are
+                        # then those N: size it above the episodes' variety, e.g. 1024 for thousands of worlds)
 
 collector:
   total_frames: null         # cap on every stage: it ends at min(this, its advance.frames), in whole batches (null: advance.frames)

@@ -92,7 +92,8 @@ def _warp_env(cfg: TrainConfig, factory: EnvFactory, collect: bool):
         return factory()
     from sms.envs.warp import WarpEnv
 
-    return WarpEnv(factory, cfg.env.num_worlds, device=cfg.device, deterministic=cfg.env.deterministic)
+    return WarpEnv(factory, cfg.env.num_worlds, device=cfg.device, deterministic=cfg.env.deterministic,
+                   reset_bank=cfg.env.reset_bank)
 
 
 def _env_factory(cfg: TrainConfig, stage: Stage, seed: int) -> EnvFactory:

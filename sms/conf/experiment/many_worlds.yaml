@@ -10,6 +10,7 @@
 env:
   backend: warp
   num_worlds: 4096
+  reset_bank: 1024               # starts sampled once, copied in on the device (host resets: ~3 ms a world)
 collector:
   frames_per_batch: 4096         # one control step of every world between update rounds
   init_random_frames: 40960      # ten steps of every world with random excitations

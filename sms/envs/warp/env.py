@@ -49,15 +49,24 @@ class WarpEnv(EnvBase):
     ``factory``: the composer recipe of the task (its ``seed`` is the env's; world ``i`` draws from
     ``seed + i``); ``device``: where the physics and every tensor live (``cpu`` or ``cuda[:N]``);
     ``nconmax``, ``njmax``, ``capture``: :class:`~sms.envs.warp.physics.WarpPhysics`'s.
+
+    ``reset_bank``: 0 resets each world on the host, one at a time (the composer task's ``initialize_episode``
+    with that world's random stream, copied into its warp world: ~3 ms and several host-to-device copies a
+    world); ``N > 0`` samples ``N`` starts once, the same way (start ``k`` from the stream ``seed + k``: world
+    ``k``'s first episode of the host path), keeps them on the device, and at a reset copies into every reset
+    world a start drawn uniformly from them, in one batched operation per field without reading anything back
+    (:attr:`start_index`: which start each world drew).  The episodes' starts are then those ``N``.
     """
 
     batch_locked = True
 
     def __init__(self, factory: EnvFactory, num_worlds: int, device: str | torch.device = "cpu",
                  nconmax: int | None = None, njmax: int | None = None, capture: bool = True,
-                 deterministic: bool = False):
+                 deterministic: bool = False, reset_bank: int = 0):
         if int(num_worlds) < 1:
             raise ValueError(f"env.num_worlds must be at least 1, got {num_worlds}")
+        if int(reset_bank) < 0:
+            raise ValueError(f"env.reset_bank must be 0 (host resets) or more, got {reset_bank}")
         require_warp()
         if factory.task not in BATCHED_TASKS:
             raise ValueError(f"task {factory.task!r} is not available on env.backend=warp yet; valid choices: "
@@ -95,6 +104,9 @@ class WarpEnv(EnvBase):
         self._time = self._batched.clock  # (the one float64 clock of every world: the task's measures read it)
         self._last: TensorDictBase | None = None
         self._fault_tally = torch.zeros(len(FAULTS), dtype=torch.int64, device=self.device)
+        self._bank = self._sample_bank(int(reset_bank)) if int(reset_bank) else None
+        #: the reset bank's start each world drew at its last reset (-1: none; reset_bank=0: always -1)
+        self.start_index = torch.full((n,), -1, dtype=torch.int64, device=self.device)
 
     # ------------------------------------------------------------------ specs
     @property
@@ -182,8 +194,11 @@ class WarpEnv(EnvBase):
         if mask is None or self._last is None:
             mask = torch.ones(n, dtype=torch.bool, device=self.device)
         self.physics.reset_worlds(mask)
-        for i in torch.nonzero(mask).squeeze(-1).tolist():
-            self._reset_world(i)
+        if self._bank is not None:
+            self._reset_from_bank(mask)
+        else:
+            for i in torch.nonzero(mask).squeeze(-1).tolist():
+                self._reset_world(i)
         self.physics.after_reset(mask)
         if self.eyes is not None:
             self.eyes.invalidate()
@@ -205,24 +220,70 @@ class WarpEnv(EnvBase):
         self._last = fresh
         return fresh.clone()
 
-    def _reset_world(self, i: int) -> None:
-        """World ``i``'s next episode: the composer task's reset with world ``i``'s random stream, copied over."""
+    def _composer_start(self, stream: np.random.RandomState) -> dict[str, torch.Tensor]:
+        """The composer task's next episode start drawn from ``stream`` (advanced): the integration state of
+        :data:`STATE_FIELDS` (shaped as one world of each view, in its dtype), ``time`` and the postural
+        ``tone``; the task's own episode state is left in the template task (:meth:`BatchedTask.capture`)."""
         rs = self._cenv.random_state
-        rs.set_state(self._streams[i].get_state())
+        rs.set_state(stream.get_state())
         self._cenv.reset()
-        self._streams[i].set_state(rs.get_state())
+        stream.set_state(rs.get_state())
         tone = self._task.tone
-        self._tone[i] = 0.0 if tone is None else torch.as_tensor(tone, dtype=torch.float64, device=self.device)
-        cdata = self._template.physics.data.ptr
-        state = state_of(cdata)
+        start = {"tone": torch.zeros(self.n_units, dtype=torch.float64, device=self.device) if tone is None
+                 else torch.as_tensor(tone, dtype=torch.float64, device=self.device)}
+        state = state_of(self._template.physics.data.ptr)
         for field in STATE_FIELDS:
             if field not in state or state[field].size == 0:
                 continue
             view = self._view(field)
-            view[i] = torch.as_tensor(state[field].reshape(view[i].shape), dtype=view.dtype, device=self.device)
-        self._view("time")[i] = state["time"]
-        self._time[i] = state["time"]
+            start[field] = torch.as_tensor(state[field].reshape(view.shape[1:]), dtype=view.dtype, device=self.device)
+        start["time"] = torch.as_tensor(state["time"], dtype=torch.float64, device=self.device)
+        return start
+
+    def _targets(self) -> dict[str, torch.Tensor]:
+        """Where each part of a start goes: ``(num_worlds, ...)`` tensors (views of the warp data, the tone, the
+        clock)."""
+        out = {field: self._view(field) for field in STATE_FIELDS if self._view(field).shape[-1:] != (0,)}
+        return {**out, "tone": self._tone, "time": self._time, "data_time": self._view("time")}
+
+    def _reset_world(self, i: int) -> None:
+        """World ``i``'s next episode: the composer task's reset with world ``i``'s random stream, copied over."""
+        start = self._composer_start(self._streams[i])
+        targets = self._targets()
+        for key, value in start.items():
+            targets[key][i] = value
+        targets["data_time"][i] = start["time"]
         self._batched.capture(i, self._task, self._template.physics)
+
+    def _sample_bank(self, size: int) -> dict[str, torch.Tensor]:
+        """``size`` starts (see the class docstring), stacked: each part of :meth:`_composer_start` and each
+        attribute of the task's :attr:`~sms.envs.warp.tasks.BatchedTask.EPISODE_STATE`, ``(size, ...)``."""
+        cphysics = self._template.physics
+        episode = BATCHED_TASKS.get(self.task_name)(self._task, cphysics, size, self.device)
+        starts = []
+        for k in range(size):
+            starts.append(self._composer_start(np.random.RandomState(self._seed + k)))
+            episode.capture(k, self._task, cphysics)
+        bank = {key: torch.stack([s[key] for s in starts]) for key in starts[0]}
+        bank.update({f"episode.{a}": getattr(episode, a) for a in type(episode).EPISODE_STATE})
+        self._bank_gen = torch.Generator(device=self.device)
+        self._bank_gen.manual_seed(self._seed)
+        return bank
+
+    def _reset_from_bank(self, mask: torch.Tensor) -> None:
+        """Every world of ``mask`` from a start drawn uniformly from the bank: one gather and one masked copy
+        per field, nothing read back to the host."""
+        n = self.num_worlds
+        size = next(iter(self._bank.values())).shape[0]
+        index = torch.randint(size, (n,), generator=self._bank_gen, device=self.device)
+        self.start_index = torch.where(mask, index, self.start_index)
+        targets = self._targets()
+        targets.update({f"episode.{a}": getattr(self._batched, a) for a in type(self._batched).EPISODE_STATE})
+        for key, values in self._bank.items():
+            dst = targets[key]
+            new = values.index_select(0, index).to(dst.dtype)
+            dst.copy_(torch.where(mask.reshape(n, *([1] * (dst.dim() - 1))), new, dst))
+        self._view("time").copy_(torch.where(mask, self._time.to(self._view("time").dtype), self._view("time")))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.num_worlds
@@ -304,10 +365,10 @@ class WarpEnv(EnvBase):
 def make_warp_env(task: str, stage: int | Mapping[str, Any] = 1, body: str | None = None, num_worlds: int = 1,
                   seed: int = 0, device: str = "cpu", flat_action: bool = False, nconmax: int | None = None,
                   njmax: int | None = None, capture: bool = True, deterministic: bool = False,
-                  **overrides) -> WarpEnv:
+                  reset_bank: int = 0, **overrides) -> WarpEnv:
     """A :class:`WarpEnv` of ``task`` at ``stage`` on ``body`` with ``num_worlds`` worlds on ``device``
     (``overrides``: task options, as for :func:`sms.envs.torchrl.make_env`)."""
     factory = EnvFactory(task=task, stage=stage, body=body, seed=seed, overrides=dict(overrides),
                          flat_action=flat_action)
     return WarpEnv(factory, num_worlds, device=device, nconmax=nconmax, njmax=njmax, capture=capture,
-                   deterministic=deterministic)
+                   deterministic=deterministic, reset_bank=reset_bank)

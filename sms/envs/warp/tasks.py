@@ -56,8 +56,13 @@ class BatchedTask:
         act = self._read(view, self._act).to(torch.float64)
         return (act * act).mean(dim=-1, keepdim=True) if act.shape[-1] else act.sum(-1, keepdim=True)
 
+    #: the attributes that :meth:`capture` writes: each world's episode state, ``(num_worlds, ...)`` tensors (a
+    #: reset bank, :class:`sms.envs.warp.bank.ResetBank`, keeps them per sampled start and copies them in)
+    EPISODE_STATE: tuple[str, ...] = ()
+
     def capture(self, world: int, task, cphysics) -> None:
-        """Take world ``world``'s episode state from ``task`` just after it initialised an episode."""
+        """Take world ``world``'s episode state from ``task`` just after it initialised an episode (the
+        attributes of :attr:`EPISODE_STATE`)."""
 
     def after_step(self) -> None:
         """Advance the task's own clocks by one control step (every world)."""
@@ -89,6 +94,8 @@ class ReachBatch(BatchedTask):
         super().__init__(task, cphysics, num_worlds, device)
         self._tip = self._index(cphysics, [task.fingertip], "xpos")
         self.target = torch.zeros(num_worlds, 3, dtype=torch.float64, device=self.device)
+
+    EPISODE_STATE = ("target",)
 
     def capture(self, world, task, cphysics):
         self.target[world] = torch.as_tensor(task.target_position, device=self.device)
@@ -191,6 +198,8 @@ class WalkBatch(BatchedTask):
         # (the observation's frame: :meth:`Walk._reference_obs`, the pelvis' unless the reference_in_world switch)
         self.local = bool(self.constraints["keypoint_frame"]) and not bool(task.switches.get("reference_in_world"))
 
+    EPISODE_STATE = ("t",)
+
     def capture(self, world, task, cphysics):
         self.t[world] = float(task.reference_time)
 
@@ -290,6 +299,8 @@ class BikeBatch(BatchedTask):
         # The reference clock: the physics time (``clock``) since the episode's start time, from its start crank.
         self.t0 = torch.zeros(num_worlds, **f64)
         self.start_crank = torch.zeros(num_worlds, **f64)
+
+    EPISODE_STATE = ("t0", "start_crank")
 
     def capture(self, world, task, cphysics):
         self.t0[world] = float(task.episode_start_time)
@@ -404,6 +415,8 @@ class ManipBatch(BatchedTask):
         # Each world's target: where it starts and which way it moves.
         self.target_start = torch.zeros(num_worlds, 3, **f64)
         self.direction = torch.ones(num_worlds, **f64)
+
+    EPISODE_STATE = ("target_start", "direction")
 
     def capture(self, world, task, cphysics):
         self.target_start[world] = torch.as_tensor(task.target_start, device=self.device)
