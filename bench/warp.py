@@ -69,6 +69,7 @@ def device_sync(device: str):
 def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: int = 0) -> list[dict]:
     import mujoco
     import torch
+    from tensordict import TensorDict
 
     from sms.envs.torchrl import make_env
     from sms.envs.warp import make_warp_env
@@ -122,6 +123,13 @@ def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: i
         env_rate = _rate(warp_step, steps, sync)
         phys_rate = _rate(physics_step, steps, sync)
         reset_rate = _rate(env.reset, 2, sync)  # (every world: the host path's worst case, a bank's one copy)
+        first = torch.zeros(n, 1, dtype=torch.bool, device=env.device)
+        first[0] = True
+
+        def reset_one():  # world 0 only (a fresh request each time: TorchRL's reset takes "_reset" out of it)
+            env.reset(TensorDict({"_reset": first.clone()}, batch_size=[n], device=env.device))
+
+        one_rate = _rate(reset_one, 2, sync)
         rows.append({
             "task": task, "body": body or "default", "worlds": n, "substeps": substeps, "device": device,
             "warp_physics_world_steps_per_s": phys_rate * n * substeps,
@@ -130,7 +138,10 @@ def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: i
             "c_physics_world_steps_per_s": c_rate * substeps,
             "composer_env_control_steps_per_s": composer_rate,
             "warp_env_over_composer_env": env_rate * n / composer_rate,
+            # a reset of every world against a reset of one, on the same worlds: a bank's cost does not grow with
+            # the number of reset worlds (the physics' forward after a reset is of every world either way)
             "reset_bank": reset_bank, "warp_env_full_reset_ms": 1e3 / reset_rate,
+            "warp_env_one_world_reset_ms": 1e3 / one_rate, "full_over_one_world_reset": one_rate / reset_rate,
             # how the step and the reset ran: "replayed" (recorded graphs), or "launched (why)" where warp could
             # not record them (a fallback is slower: it must be seen)
             "capture": env.physics.capture_state,

@@ -357,7 +357,9 @@ def test_bench_warp_prints_rates_beside_c_mujoco(capsys):
     for r in rows:
         assert r["warp_env_control_steps_per_s"] > 0 and r["c_physics_world_steps_per_s"] > 0
         assert r["warp_physics_world_steps_per_s"] == pytest.approx(r["warp_physics_control_steps_per_s"] * 10)
-        assert r["reset_bank"] == 2 and r["warp_env_full_reset_ms"] > 0
+        assert r["reset_bank"] == 2 and r["warp_env_full_reset_ms"] > 0 and r["warp_env_one_world_reset_ms"] > 0
+        assert r["full_over_one_world_reset"] == pytest.approx(r["warp_env_full_reset_ms"]
+                                                               / r["warp_env_one_world_reset_ms"])
         assert r["capture"] == {"step": "replayed", "reset": "replayed"}  # (what a GPU run must show too)
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["figure"] == "warp_scaling"
     with pytest.raises(SystemExit) as e:
