@@ -66,7 +66,9 @@ def device_sync(device: str):
     return sync
 
 
-def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: int = 0) -> list[dict]:
+def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: int = 0,
+            body: str | None = None) -> list[dict]:
+    """The rows of ``task`` (on ``body``; default :data:`SCENES`'s) at each number of ``worlds``."""
     import mujoco
     import torch
     from tensordict import TensorDict
@@ -74,7 +76,8 @@ def measure(task: str, worlds: list[int], steps: int, device: str, reset_bank: i
     from sms.envs.torchrl import make_env
     from sms.envs.warp import make_warp_env
 
-    body, options = SCENES[task]
+    default_body, options = SCENES[task]
+    body = body or default_body
     stage = 1
     if task in NO_END:
         import dataclasses

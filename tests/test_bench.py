@@ -407,3 +407,40 @@ def test_warp_rates_wait_for_the_device_before_the_clock_stops(monkeypatch):
     rate = warp._rate(lambda: events.append("step"), 3, sync=lambda: events.append("sync"))
     assert events == ["step", "sync", "clock", "step", "step", "step", "sync", "clock"] and rate > 0
     assert warp.device_sync("cpu") is None and callable(warp.device_sync("cuda:0"))
+
+
+def test_device_check_prints_a_line_per_figure_and_goes_on_after_a_failed_part(capsys, monkeypatch):
+    """bench.device_check: each part's rows as JSON lines with the part's peak GPU memory and time, a failed part as
+    its error line, the others still run, a summary naming the failures and exit code 1; a bad part is exit 2.
+    The whole check at tiny sizes on warp's CPU device (~3 min): SMS_DEVICE_CHECK_ON_CPU=1 bash bench/device_check.sh,
+    run here with SMS_SLOW_DEVICE_CHECK=1."""
+    import os
+    import subprocess
+    import sys
+
+    from bench import device_check
+
+    if os.environ.get("SMS_SLOW_DEVICE_CHECK") == "1":
+        r = subprocess.run([sys.executable, "-m", "bench.device_check", "--device", "cpu", "--tiny"],
+                           capture_output=True, text=True, timeout=600)
+        rows = [json.loads(line) for line in r.stdout.splitlines()]
+        assert r.returncode == 0 and rows[-1]["failed"] == [], r.stderr
+        assert {row["figure"] for row in rows} >= {"device_check_compile", "device_check_physics",
+                                                    "device_check_eyes", "device_check_training"}
+    monkeypatch.setattr(device_check, "compile_times", lambda device, size: [{"figure": "device_check_compile",
+                                                                             "worlds": size["myolegs_worlds"][0]}])
+
+    def broken(device, size):
+        raise RuntimeError("no such kernel")
+
+    monkeypatch.setattr(device_check, "physics", broken)
+    assert device_check.main(["--device", "cpu", "--tiny", "--only", "compile,physics"]) == 1
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert rows[0] == {"figure": "device_check_compile", "worlds": 2, "device": "cpu", "peak_gpu_mib": None,
+                       "seconds": rows[0]["seconds"]}
+    assert rows[1]["figure"] == "device_check_physics" and "RuntimeError: no such kernel" in rows[1]["error"]
+    assert rows[-1] == {"figure": "device_check_summary", "device": "cpu", "tiny": True,
+                        "parts": ["compile", "physics"], "failed": ["physics"]}
+    with pytest.raises(SystemExit) as e:
+        device_check.main(["--only", "compile,cameras"])
+    assert e.value.code == 2 and "unknown part 'cameras'" in capsys.readouterr().err
