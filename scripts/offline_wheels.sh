@@ -187,7 +187,8 @@ else
   tar -C "$ROOT" --exclude=.venv --exclude=runs --exclude=build --exclude=dist --exclude='*.egg-info' -cf - . \
     | tar -xf - -C "$work/src"
 fi
-"$PY" -m pip wheel -q --disable-pip-version-check --no-deps "$work/src" -w "$work/out"
+"$PY" -m pip wheel -q --disable-pip-version-check --no-deps "$work/src" -w "$work/out" >"$work/build.log" 2>&1 \
+  || { cat "$work/build.log" >&2; echo "error: the sms wheel did not build (above)" >&2; exit 1; }
 sms_wheel=$(cd "$work/out" && ls sms-*.whl)
 
 {

@@ -418,6 +418,7 @@ def test_the_many_worlds_preset_is_fastsacs_regime():
     assert round(cfg.optim.utd_ratio * cfg.collector.frames_per_batch) == 2  # updates per step of all worlds
     assert cfg.optim.batch_size == 32768 and 1 - cfg.optim.target_update_polyak == pytest.approx(0.1)
     assert cfg.replay_buffer.size >= 256 * cfg.env.num_worlds
+    assert cfg.env.reset_bank == 1024 and cfg.checkpoint.save_buffer is False  # (resets on the device; no 19 GB files)
 
 
 def test_sense_noise_has_its_std_and_follows_the_seed():
@@ -479,6 +480,16 @@ def test_each_eye_agrees_with_the_composer_render(eyes_pair):
                 assert np.abs(a.astype(float) - b).mean() < 35, eye
     # the eyes see each world's own scene: the two worlds' bottles differ, so do their images
     assert not torch.equal(out_w[-1]["observation", "vision_left"][0], out_w[-1]["observation", "vision_left"][1])
+    # converted and foveated a chunk of worlds at a time (bounded float temporaries): the same images
+    eyes = warp.eyes
+    eyes.invalidate()
+    whole = {name: eyes.image(name).clone() for name in eyes.names}
+    eyes.chunk_worlds, eyes._images = 1, None
+    try:
+        for name in eyes.names:
+            assert torch.equal(eyes.image(name), whole[name]), name
+    finally:
+        eyes.chunk_worlds = type(eyes).chunk_worlds
 
 
 def test_manip_trains_on_warp_with_vision(tmp_path):

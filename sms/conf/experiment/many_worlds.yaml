@@ -22,6 +22,10 @@ optim:
   target_update_polyak: 0.9      # tau = 0.1
 replay_buffer:
   size: 4194304                  # 1,024 steps of every world
-  device: ${device}              # in memory on the learner's device (walk on myolegs: ~2.5 kB a transition)
+  device: ${device}              # in memory on the learner's device (walk on myolegs: ~4.5 kB a transition, 19 GB
+                                 # at this size; refused before any work where it does not fit in 80 % of the free
+                                 # memory, naming the size that does)
 checkpoint:
-  interval: 4194304              # frames between checkpoints (a buffer this size is GBs on disk)
+  interval: 4194304              # frames between checkpoints
+  save_buffer: false             # the networks only: a 19 GB buffer twice on a 64 GB disk does not fit (a resumed
+                                 # run refills its buffer; checkpoint.save_buffer=true keeps it)

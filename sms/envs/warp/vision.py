@@ -69,6 +69,11 @@ class BatchedEyes:
     its camera element, resolution and foveation).  :meth:`image` renders once per :meth:`invalidate`.
     """
 
+    #: worlds converted to uint8 and foveated at a time: the float temporaries of both (a float32 copy of the
+    #: images and the blur levels, ~10 floats a pixel) stay those of this many worlds (at 4,096 worlds and
+    #: 224x224 the whole batch at once would hold 10-15 GB of them); per image, so the result does not depend on it
+    chunk_worlds = 256
+
     def __init__(self, physics, cphysics, cameras: dict, device):
         wp, mjw = physics._wp, physics._mjw
         self._wp, self._mjw, self.physics = wp, mjw, physics
@@ -99,11 +104,16 @@ class BatchedEyes:
             for i, out in enumerate(self._rgb):
                 mjw.get_rgb(self.context, i, out)
         images = {}
+        step = max(1, int(self.chunk_worlds))
         for name, out in zip(self.names, self._rgb):
-            rgb = self._wp.to_torch(out)  # (N, H, W, 3) in [0, 1]
-            img = torch.clamp(torch.round(rgb * 255.0), 0, 255).to(torch.uint8)
+            rgb = self._wp.to_torch(out)  # (N, H, W, 3) in [0, 1], the renderer's float buffer
             fovea = self._fovea[name]
-            images[name] = fovea(img) if fovea is not None else img
+            img = torch.empty(rgb.shape, dtype=torch.uint8, device=rgb.device)
+            with p._scope():  # (on a GPU: after the render on the physics' stream)
+                for i in range(0, rgb.shape[0], step):
+                    part = torch.clamp(torch.round(rgb[i:i + step] * 255.0), 0, 255).to(torch.uint8)
+                    img[i:i + step] = fovea(part) if fovea is not None else part
+            images[name] = img
         return images
 
     def image(self, name: str) -> torch.Tensor:
