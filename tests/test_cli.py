@@ -138,3 +138,15 @@ def test_train_takes_body_as_a_path_like_the_other_entry_points(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln]
     assert r.returncode == 2 and len(lines) == 1 and "absent.xml" in lines[0], r.stderr
     assert not any(Path(tmp_path).iterdir())
+
+
+@pytest.mark.parametrize("command", [["sms.evaluate"], ["sms.grouping"], ["sms.describe"], ["sms.demo"],
+                                     ["sms.ablate", "runs/x"], ["sms.zoo", "publish"]])
+def test_as_a_user_types_them_a_flag_is_one_line_and_exit_2(command, tmp_path):
+    """Through the real entry points (``python -m ...``): ``--threads 2`` is refused with the key=value spelling."""
+    r = subprocess.run([sys.executable, "-m", *command, "--threads", "2"], capture_output=True, text=True,
+                       cwd=tmp_path, env={**os.environ, "MUJOCO_GL": "egl"}, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "GLFW" not in ln and "warn" not in ln.lower()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "not flags: got '--threads', use threads=VALUE" in lines[0] or "use key=value" in lines[0], lines
+    assert r.stdout == "" and not any(tmp_path.iterdir())
