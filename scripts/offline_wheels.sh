@@ -182,7 +182,7 @@ rm -f "$work/out/$(basename "$stub")"
 echo "building the sms wheel"
 if git -C "$ROOT" rev-parse --is-inside-work-tree >/dev/null 2>&1; then
   (cd "$ROOT" && git ls-files -z -co --exclude-standard | while IFS= read -r -d '' f; do
-     [ -e "$f" ] && printf '%s\0' "$f"; done | tar --null -T - -cf -) | tar -xf - -C "$work/src"
+     if [ -e "$f" ]; then printf '%s\0' "$f"; fi; done | tar --null -T - -cf -) | tar -xf - -C "$work/src"
 else
   tar -C "$ROOT" --exclude=.venv --exclude=runs --exclude=build --exclude=dist --exclude='*.egg-info' -cf - . \
     | tar -xf - -C "$work/src"
