@@ -604,3 +604,36 @@ def test_env_reset_bank_is_validated():
             validate(_typed(["+task=reach", "run_dir=x", *bad]))
     with pytest.raises(ValueError, match="env.reset_bank must be 0"):
         make_warp_env("reach", num_worlds=1, device=DEVICE, reset_bank=-2)
+
+
+def test_a_step_and_a_reset_from_the_bank_read_nothing_back(monkeypatch):
+    """No host round trip in sms's code of a warp env's step, or of a partial reset from a reset bank: every
+    Tensor method that reads a value to the host (item, tolist, bool, int, float, numpy, cpu) called from sms's
+    modules is counted while the env steps and resets (on a GPU each would wait for the device); the fault tally is
+    read only when asked.  (TorchRL's ``EnvBase.reset`` itself reads three ``any()`` of a partial reset's flags.)"""
+    import inspect
+
+    env = make_warp_env("walk", body="myolegs", num_worlds=3, seed=2, device=DEVICE, reset_bank=4)
+    td = env.reset()
+    reads = []
+    for name in ("item", "tolist", "__bool__", "__int__", "__float__", "numpy", "cpu"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *a, _name=name, _original=original, **kw):
+            caller = inspect.currentframe().f_back.f_code.co_filename
+            if f"{os.sep}sms{os.sep}" in caller and f"{os.sep}tests{os.sep}" not in caller:
+                reads.append(f"{_name} in {caller}")
+            return _original(self, *a, **kw)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    actions = torch.rand(3, 3, env.n_units, generator=torch.Generator().manual_seed(1))
+    for k, a in enumerate(actions):
+        td["action", "excitation"] = a.to(env.device)
+        td = env.step(td)["next"]
+        if k == 1:
+            mask = torch.tensor([[True], [False], [True]], device=env.device)
+            td.update(env.reset(TensorDict({"_reset": mask}, batch_size=[3], device=env.device)))
+    monkeypatch.undo()
+    assert reads == [], sorted(set(reads))
+    assert sum(env.fault_counts.values()) == 0
+    env.close()

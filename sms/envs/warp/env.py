@@ -213,7 +213,7 @@ class WarpEnv(EnvBase):
         tracking = (self._batched.tracking_error(self._view, self._batched.reward_inputs(self._view))
                     if self._tracking else None)
         fresh = self._assemble(obs, inputs, terms, None, zeros, code, no, no, tracking)
-        if self._last is not None and not bool(mask.all()):  # (a reset, not a step: one host read is fine)
+        if self._last is not None:  # (every world's merge, even when all reset: no host read of the mask)
             keep = self._last.select(*fresh.keys(include_nested=True, leaves_only=True))
             m = mask.reshape(n, 1)
             fresh = fresh.apply(lambda new, old: torch.where(m.reshape(n, *([1] * (new.dim() - 1))), new, old), keep)
@@ -340,7 +340,8 @@ class WarpEnv(EnvBase):
             new = mask & (code == 0)
             code[new] = _FAULT_CODE[reason]
         # counted on the device (no host round trip in a step): codes 1..len(FAULTS)
-        self._fault_tally += torch.bincount(code, minlength=len(FAULTS) + 1)[1:]
+        # (scatter_add_, not bincount: on a GPU bincount reads the largest value back to size its output)
+        self._fault_tally.scatter_add_(0, (code - 1).clamp(min=0), (code > 0).to(torch.int64))
         return code
 
     @property
