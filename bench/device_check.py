@@ -139,7 +139,8 @@ def training(device: str, size: dict, physics_rows: list[dict]) -> list[dict]:
     cmd = [sys.executable, "-m", "sms.train", "task=walk", "body=myolegs", "experiment=many_worlds", "stage=1",
            f"device={device}", f"env.num_worlds={n}", f"collector.frames_per_batch={n}", f"run_dir={run_dir}",
            f"collector.max_seconds={seconds}", "logger.progress_bar=false", f"logger.log_interval={n}",
-           f"env.reset_bank={size['bank']}"]
+           f"env.reset_bank={size['bank']}",
+           "curriculum.stages.0.advance.frames=1000000000"]  # (the wall-clock budget ends it, not stage 1's frames)
     if n < 1024:  # the tiny run: the preset's buffer, batch and random frames shrunk to its few worlds
         cmd += ["replay_buffer.size=20000", "optim.batch_size=64", f"collector.init_random_frames={2 * n}",
                 f"optim.utd_ratio={2 / n}", "checkpoint.interval=1000000", "model.actor.trunk_size=64",
