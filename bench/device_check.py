@@ -106,16 +106,7 @@ def eyes(device: str, size: dict) -> list[dict]:
     eyes_ = env.eyes
     sync = device_sync(device)
 
-    def render():
-        eyes_.invalidate()
-        p, mjw = eyes_.physics, eyes_._mjw
-        with p._scope():
-            mjw.refit_bvh(p.model, p.data, eyes_.context)
-            mjw.render(p.model, p.data, eyes_.context)
-            for i, out in enumerate(eyes_._rgb):
-                mjw.get_rgb(eyes_.context, i, out)
-
-    render_rate = _rate(render, 3, sync)
+    render_rate = _rate(eyes_.trace, 3, sync)
     images = {name: eyes_.image(name) for name in eyes_.names}
     foveas = [(eyes_._fovea[name], img) for name, img in images.items() if eyes_._fovea[name] is not None]
     fovea_rate = _rate(lambda: [f(img) for f, img in foveas], 3, sync) if foveas else None

@@ -96,13 +96,18 @@ class BatchedEyes:
         """The physics moved: the next :meth:`image` renders again."""
         self._images = None
 
-    def _render(self) -> dict[str, torch.Tensor]:
+    def trace(self) -> None:
+        """Ray-trace every world's eyes into the renderer's float buffers (no conversion, no foveation)."""
         mjw, p = self._mjw, self.physics
         with p._scope():
             mjw.refit_bvh(p.model, p.data, self.context)
             mjw.render(p.model, p.data, self.context)
             for i, out in enumerate(self._rgb):
                 mjw.get_rgb(self.context, i, out)
+
+    def _render(self) -> dict[str, torch.Tensor]:
+        p = self.physics
+        self.trace()
         images = {}
         step = max(1, int(self.chunk_worlds))
         for name, out in zip(self.names, self._rgb):
