@@ -76,16 +76,16 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
     root = Path(root or zoo.ZOO_DIR)
     run_dir = Path(run_dir)
     if not zoo.NAME_RE.match(name):
-        cli_error(f"--name {name!r} must be lower-case letters, digits, '_', '-' or '.' (e.g. stand_cpu)")
+        cli_error(f"name={name!r} must be lower-case letters, digits, '_', '-' or '.' (e.g. stand_cpu)")
     if episodes < 1:
         cli_error("--episodes must be at least 1")
     raw, cfg = _typed_config(run_dir)
     task = cfg.task.name
     target = root / task / name
     if target.exists() and not replace:
-        cli_error(f"zoo entry {task}/{name} exists; choose another --name or pass --replace --why '...'")
+        cli_error(f"zoo entry {task}/{name} exists; choose another name= or pass replace=true why='...'")
     if replace and target.exists() and not why:
-        cli_error("--replace needs --why '...': the reason is kept in the manifest's history")
+        cli_error("replace=true needs why='...': the reason is kept in the manifest's history")
     ck = latest_checkpoint(run_dir)
     if ck is None:
         cli_error(f"no usable checkpoint in {run_dir}/checkpoints (none, or all partial/corrupted)")
