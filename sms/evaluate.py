@@ -14,8 +14,9 @@ The arguments are ``key=value`` in Hydra's override syntax, as for every entry p
   unit's excitation 0 (the body at rest) or uniform in [0, 1] at every step, on the same env and with the
   same metrics as a trained policy (default ``out``: ``runs/<task>/<policy>``).
 
-Either prints one JSON object (trained: success rate, mean return and episode length, and the
-mean of every reward term; a task's own measures under ``task_metrics``) and writes into ``out``
+Either prints one JSON object (trained: success rate, mean return and episode length, the
+mean of every reward term, and ``endings``, how many episodes ended each way: ``time_limit``, ``fault`` or a
+failure of the task's, e.g. walk's ``fall``, ``tracking``, ``lag``; a task's own measures under ``task_metrics``) and writes into ``out``
 (default: the run directory; reference: ``runs/<task>/reference``) ``metrics.json``, the task's
 figures (trained: also ``episodes.png``, every reward term over the episodes and each episode's
 return: :mod:`sms.evaluation.episodes`) and ``episode.mp4``, a video of the first episodes rendered
@@ -54,6 +55,7 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
 
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     successes, returns, lengths = [], [], []
+    endings: dict[str, int] = {}
     terms: dict[str, float] = {}
     hook = evaluator if evaluator is not None else evaluator_for(getattr(env, "task_name", None))
     records: list[list[dict[str, Any]]] = []
@@ -79,6 +81,8 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
                     frames.append(env.physics.render(height=240, width=320, camera_id=-1))
                 if bool(nxt["done"]):
                     successes.append(float(nxt["info", "success"]))
+                    why = episode_ending(env, nxt)
+                    endings[why] = endings.get(why, 0) + 1
                     break
                 td = nxt
             returns.append(ret)
@@ -92,10 +96,30 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
         "return": sum(returns) / len(returns),
         "length": sum(lengths) / len(lengths),
         "reward_terms": {k: v / steps for k, v in terms.items()},
+        "endings": dict(sorted(endings.items())),
     }
     if hook:
         result["task_metrics"] = hook.metrics(env.task, records, out_dir)
     return result
+
+
+def episode_ending(env, nxt) -> str:
+    """Why the episode that ``nxt`` (its last step's ``"next"`` entries) ends ended, as the training's episode
+    statistics name it (``episode_end/*``): ``fault``, ``time_limit`` (or truncated), or the first of the task
+    kernel's failure reasons that holds at that step (walk: ``fall``, ``tracking``, ``lag``), else ``failure``."""
+    info = nxt.get("info")
+    if "fault" in info.keys() and bool(info.get("fault").any()):
+        return "fault"
+    if not bool(nxt.get("terminated").any()):
+        return "time_limit"
+    task = getattr(env, "task", None)
+    kernel = getattr(task, "kernel", None)
+    if kernel is None or "reward_inputs" not in nxt.keys():
+        return "failure"
+    x = {k: nxt.get(("reward_inputs", k)).reshape(1, -1).double() for k in kernel.inputs()}
+    why = kernel.failure_reasons(x, task.constraints)
+    hit = [name for name, v in why.items() if bool(torch.as_tensor(v).reshape(-1)[0])]
+    return hit[0] if hit else "failure"
 
 
 def chosen_checkpoint(run_dir: Path, name: str) -> Path:

@@ -238,6 +238,8 @@ def test_evaluate_baselines_zero_and_random(tmp_path):
         results[policy] = json.loads((out / "metrics.json").read_text())
         assert results[policy]["episodes"] == 3 and (out / "episodes.png").is_file()
     assert results["zero"]["reward_terms"]["effort"] == 0.0  # at rest
+    for r in results.values():  # how each episode ended (reach's episodes run to their time limit)
+        assert sum(r["endings"].values()) == 3 and set(r["endings"]) <= {"time_limit", "fault", "failure"}, r
     assert results["random"]["reward_terms"]["effort"] < -0.1  # E[u^2] of uniform excitation, activations lag
     res = subprocess.run([sys.executable, "-m", "sms.evaluate", "+task=reach", "policy=zero", f"run_dir={tmp_path}"],
                          env=env, capture_output=True, text=True, timeout=300)

@@ -621,3 +621,31 @@ def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
         task.apply_stage({}, {}, {"quiet_stance": True, "gait_initiation": True})
     assert task.constraints["initiation_phase"] == 0.2 and not task.switches["quiet_stance"]  # (left as it was)
     env.close()
+
+
+def test_evaluate_says_how_each_episode_ended():
+    """``endings`` of ``sms.evaluate``: the body at rest on stage 2 (the reference walks away) ends by one of walk's
+    failure reasons, named as the training's ``episode_end/*`` names it; a time limit is ``time_limit``."""
+    import torch
+
+    from sms.envs.torchrl import ACTION_KEY, make_env
+    from sms.evaluate import evaluate
+
+    env = make_env("walk", stage=2, body="myolegs", seed=0)
+    try:
+        def rest(td):
+            return td.set(ACTION_KEY, torch.zeros(*td.batch_size, env.n_units))
+
+        reasons = set(env.task.kernel.failure_reasons(
+            {k: torch.zeros(1, n, dtype=torch.float64) for k, n in env.task.kernel.inputs().items()},
+            env.task.constraints))
+        result = evaluate(rest, env, episodes=1)
+        assert sum(result["endings"].values()) == 1 and set(result["endings"]) <= reasons, result["endings"]
+    finally:
+        env.close()
+    short = make_env("walk", stage=1, body="myolegs", seed=0, time_limit=0.1)
+    try:
+        assert evaluate(lambda td: td.set(ACTION_KEY, torch.zeros(*td.batch_size, short.n_units)), short,
+                        episodes=1)["endings"] == {"time_limit": 1}
+    finally:
+        short.close()
