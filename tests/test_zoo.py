@@ -159,6 +159,7 @@ def test_publish_writes_a_complete_entry_refuses_an_existing_name_and_replace_ke
     m = entry.manifest
     assert set(zoo.MANIFEST_KEYS) <= set(m) and m["frames"] == 40 and m["updates"] > 0
     assert m["evaluation"]["episodes"] == 2 and len(m["evaluation"]["returns"]) == 2
+    assert sum(m["evaluation"]["endings"].values()) == 2  # how each evaluated episode ended
     assert m["parent"] is None and m["history"] == [] and m["description"] == "reaches, (a test) [tiny]"
     assert any("collector.total_frames=40" in c for c in m["commands"])
     capsys.readouterr()

@@ -126,7 +126,7 @@ def publish(run_dir: Path, name: str, episodes: int = 10, replace: bool = False,
                                                                         "weights_sha256", "evaluation")}
                    | {"replaced_because": why}]
     evaluation = {"deterministic": True, "episodes": episodes, "seed": cfg.seed + 10_000, "returns": returns,
-                  **{k: result[k] for k in ("return", "success", "length", "reward_terms")},
+                  **{k: result[k] for k in ("return", "success", "length", "reward_terms", "endings")},
                   "task_metrics": result.get("task_metrics", {})}
     # (the task's figures written by evaluate are left out: the entry keeps numbers)
     manifest = {
