@@ -51,6 +51,7 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
     :func:`sms.evaluation.evaluator_for` of ``env.task_name``; e.g. ``walk``: gait measures and
     figures) records every step and adds its metrics under ``task_metrics``.
     """
+    from sms.curricula import episode_endings
     from sms.evaluation import evaluator_for
 
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
@@ -81,7 +82,9 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
                     frames.append(env.physics.render(height=240, width=320, camera_id=-1))
                 if bool(nxt["done"]):
                     successes.append(float(nxt["info", "success"]))
-                    why = episode_ending(env, nxt)
+                    task = getattr(env, "task", None)  # (how it ended, as the training's episode_end/* says)
+                    (why,) = episode_endings(td, torch.zeros(1, dtype=torch.long), getattr(task, "kernel", None),
+                                             getattr(task, "constraints", None))
                     endings[why] = endings.get(why, 0) + 1
                     break
                 td = nxt
@@ -101,25 +104,6 @@ def evaluate(actor, env, episodes: int = 20, deterministic: bool = True, frames:
     if hook:
         result["task_metrics"] = hook.metrics(env.task, records, out_dir)
     return result
-
-
-def episode_ending(env, nxt) -> str:
-    """Why the episode that ``nxt`` (its last step's ``"next"`` entries) ends ended, as the training's episode
-    statistics name it (``episode_end/*``): ``fault``, ``time_limit`` (or truncated), or the first of the task
-    kernel's failure reasons that holds at that step (walk: ``fall``, ``tracking``, ``lag``), else ``failure``."""
-    info = nxt.get("info")
-    if "fault" in info.keys() and bool(info.get("fault").any()):
-        return "fault"
-    if not bool(nxt.get("terminated").any()):
-        return "time_limit"
-    task = getattr(env, "task", None)
-    kernel = getattr(task, "kernel", None)
-    if kernel is None or "reward_inputs" not in nxt.keys():
-        return "failure"
-    x = {k: nxt.get(("reward_inputs", k)).reshape(1, -1).double() for k in kernel.inputs()}
-    why = kernel.failure_reasons(x, task.constraints)
-    hit = [name for name, v in why.items() if bool(torch.as_tensor(v).reshape(-1)[0])]
-    return hit[0] if hit else "failure"
 
 
 def chosen_checkpoint(run_dir: Path, name: str) -> Path:

@@ -149,6 +149,34 @@ def load_curriculum(task: str, path: str | Path | None = None) -> Curriculum:
 ENDINGS = ("time_limit", "fault")
 
 
+def episode_endings(batch: TensorDictBase, idx: torch.Tensor, kernel=None, params=None) -> list[str]:
+    """Why the episodes whose last transitions are ``idx`` (indices into ``batch`` flattened) ended: ``fault``
+    (a simulation fault), ``time_limit`` (not terminated), or the first of ``kernel``'s failure reasons that
+    holds in the transition's stored inputs with the constraints ``params`` (``failure`` without a kernel or
+    its inputs).  The training's episode statistics and ``sms.evaluate``'s ``endings`` both read it."""
+    keys = batch.keys(True)
+    n = batch.get(("next", "done")).numel()
+
+    def flat(key):
+        return batch.get(key).reshape(n, -1)[idx] if key in keys else None
+
+    fault, terminated = flat(("next", "info", "fault")), flat(("next", "terminated"))
+    why = None
+    if kernel is not None and all(("next", "reward_inputs", k) in keys for k in kernel.inputs()):
+        x = {k: flat(("next", "reward_inputs", k)).double() for k in kernel.inputs()}
+        why = kernel.failure_reasons(x, params)
+    out = []
+    for i in range(int(idx.numel())):
+        if fault is not None and bool(fault[i].any()):
+            out.append("fault")
+        elif terminated is None or not bool(terminated[i].any()):
+            out.append("time_limit")
+        else:
+            hit = [name for name, v in (why or {}).items() if bool(v.reshape(-1)[i])]
+            out.append(hit[0] if hit else "failure")
+    return out
+
+
 class EpisodeStats:
     """Per-episode metrics over a sliding window, fed from collected batches.
 
@@ -178,28 +206,9 @@ class EpisodeStats:
         return self._reasons
 
     def _endings(self, batch: TensorDictBase, idx: torch.Tensor) -> list[str]:
-        keys = batch.keys(True)
-        n = batch.get(("next", "done")).numel()
-
-        def flat(key):
-            return batch.get(key).reshape(n, -1)[idx] if key in keys else None
-
-        fault, terminated = flat(("next", "info", "fault")), flat(("next", "terminated"))
-        kernel = None if self.relabel is None else self.relabel.kernel
-        why = None
-        if kernel is not None and all(("next", "reward_inputs", k) in keys for k in kernel.inputs()):
-            x = {k: flat(("next", "reward_inputs", k)).double() for k in kernel.inputs()}
-            why = kernel.failure_reasons(x, self.relabel.params)
-        out = []
-        for i in range(int(idx.numel())):
-            if fault is not None and bool(fault[i].any()):
-                out.append("fault")
-            elif terminated is None or not bool(terminated[i].any()):
-                out.append("time_limit")
-            else:
-                hit = [name for name, v in (why or {}).items() if bool(v.reshape(-1)[i])]
-                out.append(hit[0] if hit else "failure")
-        return out
+        if self.relabel is None:
+            return episode_endings(batch, idx)
+        return episode_endings(batch, idx, self.relabel.kernel, self.relabel.params)
 
     def endings(self, last: int | None = None) -> dict[str, float]:
         """Share of the last ``last`` (default: the window's) episodes that ended each way (:meth:`reasons`)."""

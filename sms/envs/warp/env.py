@@ -238,6 +238,7 @@ class WarpEnv(EnvBase):
             view = self._view(field)
             start[field] = torch.as_tensor(state[field].reshape(view.shape[1:]), dtype=view.dtype, device=self.device)
         start["time"] = torch.as_tensor(state["time"], dtype=torch.float64, device=self.device)
+        start["data_time"] = start["time"]  # (the warp data's own clock, set to the same time)
         return start
 
     def _targets(self) -> dict[str, torch.Tensor]:
@@ -252,7 +253,6 @@ class WarpEnv(EnvBase):
         targets = self._targets()
         for key, value in start.items():
             targets[key][i] = value
-        targets["data_time"][i] = start["time"]
         self._batched.capture(i, self._task, self._template.physics)
 
     def _sample_bank(self, size: int) -> dict[str, torch.Tensor]:
@@ -283,7 +283,6 @@ class WarpEnv(EnvBase):
             dst = targets[key]
             new = values.index_select(0, index).to(dst.dtype)
             dst.copy_(torch.where(mask.reshape(n, *([1] * (dst.dim() - 1))), new, dst))
-        self._view("time").copy_(torch.where(mask, self._time.to(self._view("time").dtype), self._view("time")))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.num_worlds

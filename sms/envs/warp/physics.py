@@ -183,10 +183,10 @@ class WarpPhysics:
         graphs), ``launched`` (kernel by kernel: ``capture=False``), ``not recorded yet``, or ``launched (<why capture
         was given up>)`` (what a benchmark prints, so that a fallback is seen)."""
         def state(graphs_ready: bool, error: str | None) -> str:
-            if not self.capture:
-                return f"launched ({error})" if error else "launched"
             if error:
                 return f"launched ({error})"
+            if not self.capture:
+                return "launched"
             return "replayed" if graphs_ready else "not recorded yet"
 
         return {"step": state(bool(self._graphs), self.capture_error),
@@ -255,8 +255,9 @@ class WarpPhysics:
         when actuation is disabled (mujoco_warp computes them anyway).  Recorded and replayed with ``capture``."""
         with self._scope():
             self._replay_or_launch("_forward_graph", self._forward_without_actuation)
-            if mask is not None:
-                self.view("actuator_velocity")[mask.to(self.device)] = 0.0
+            if mask is not None:  # (masked_fill_, not boolean indexing: that reads the mask's count back)
+                velocity = self.view("actuator_velocity")
+                velocity.masked_fill_(mask.to(self.device).reshape(self.num_worlds, 1), 0.0)
 
     def step(self, substeps: int, before_substep=None) -> None:
         """``substeps`` physics steps of every world, each ``mj_step2`` then ``mj_step1`` (dm_control's
