@@ -623,6 +623,42 @@ def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
     env.close()
 
 
+def test_reference_activation_starts_the_clip_grounded_with_the_inverse_dynamics_activation():
+    """``reference_activation``: a start from the clip at a random phase is lowered onto the floor (the clip's
+    poses float ~1.2 cm above it on myolegs) and its activation is solved against the reference's velocities and
+    acceleration, not at rest; without static_activation or postural_tone it would do nothing and is refused."""
+    from sms.envs.body.statics import inverse_dynamics_activations
+    from sms.envs.tasks import build_composer_env
+
+    envs = {}
+    for name, extra in (("rest", {}), ("reference", {"reference_activation": True})):
+        env = build_composer_env("walk", stage=_clip_stage(static_activation=True, **extra), body="myolegs", seed=0)
+        env.reset()
+        envs[name] = env
+    rest, ref = envs["rest"], envs["reference"]
+    assert rest.task.reference_time == ref.task.reference_time  # the same phase
+    assert rest.physics.data.ncon == 0 and ref.physics.data.ncon > 0  # grounded
+    assert ref.task.keypoint_error(ref.physics) < 0.02
+    lowered = rest.physics.bind(rest.task.pelvis_body).xpos[2] - ref.physics.bind(ref.task.pelvis_body).xpos[2]
+    assert 0.002 < lowered < 0.03
+    act_rest, act_ref = rest.physics.data.act.copy(), ref.physics.data.act.copy()
+    assert np.abs(act_ref - act_rest).max() > 0.05
+    # the start's activation is the inverse-dynamics solution at the start state
+    task, physics = ref.task, ref.physics
+    state = physics.data.qpos.copy(), physics.data.qvel.copy()
+    qacc = task.reference_acceleration(physics, task.reference_time)
+    physics.data.qpos[:], physics.data.qvel[:] = state
+    physics.data.act[:] = 0.0
+    physics.forward()
+    solved = inverse_dynamics_activations(physics.model.ptr, physics.data.ptr, qacc).activation
+    np.testing.assert_allclose(act_ref, solved, atol=1e-6)
+    with pytest.raises(ValueError, match="reference_activation of task walk .* needs static_activation or postural_tone"):
+        task.apply_stage({}, {}, {"static_activation": False, "postural_tone": False})
+    assert task.switches["static_activation"]  # (left as it was)
+    for env in envs.values():
+        env.close()
+
+
 def test_evaluate_says_how_each_episode_ended():
     """``endings`` of ``sms.evaluate``: the body at rest on stage 2 (the reference walks away) ends by one of walk's
     failure reasons, named as the training's ``episode_end/*`` names it; a time limit is ``time_limit``."""

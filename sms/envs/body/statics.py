@@ -1,4 +1,4 @@
-"""Static optimisation: the muscle activations that hold a pose at rest.
+"""Static optimisation: the muscle activations that hold a pose at rest, or give a moving state its acceleration.
 
 The classic muscle-redundancy solution (Crowninshield & Brand 1981; OpenSim's static
 optimisation) for one pose with zero velocity and acceleration.  The equations of motion
@@ -17,6 +17,15 @@ freedom counts, the free root's too: the ground must carry the body through its 
 
 A pose that no activation can hold (one foot on its toes, the other in the air) gets the
 best compromise; :attr:`StaticSolution.residual` says how far it is from equilibrium.
+
+:func:`inverse_dynamics_activations` solves the same problem for a moving state and a desired
+acceleration ``qacc`` (the static-optimisation step of computed muscle control, Thelen & Anderson
+2006, at one instant; MyoSuite's CMC tutorial does it per frame of a clip):
+
+    H qacc + qfrc_bias - qfrc_passive = M^T (g * a + b) + J^T f
+
+with ``H`` the joint-space inertia, ``qfrc_bias`` the Coriolis, centrifugal and gravity forces at
+the state's velocities, and ``g`` and ``b`` at the muscles' present lengths and velocities.
 """
 from __future__ import annotations
 
@@ -61,13 +70,31 @@ def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float
     joint) is lowered that far while solving, so that contacts at zero distance are active
     rows; ``data`` is left as it was, velocities and activations included.
     """
+    return _solve(model, data, None, weight, sink)
+
+
+def inverse_dynamics_activations(model: mujoco.MjModel, data: mujoco.MjData, qacc: np.ndarray,
+                                 weight: float = 1.0, sink: float = CONTACT_SINK) -> StaticSolution:
+    """The activations that give ``data``'s pose and velocities the acceleration ``qacc`` (``(nv,)``;
+    the module docstring's second equation); :func:`static_activations` is the case of zero velocities
+    and ``qacc``.  ``weight`` and ``sink`` as there; ``data`` is left as it was."""
+    qacc = np.asarray(qacc, dtype=np.float64)
+    if qacc.shape != (model.nv,) or not np.all(np.isfinite(qacc)):
+        raise ValueError(f"qacc must be {model.nv} finite numbers (one per degree of freedom), got shape "
+                         f"{qacc.shape}")
+    return _solve(model, data, qacc, weight, sink)
+
+
+def _solve(model: mujoco.MjModel, data: mujoco.MjData, qacc: np.ndarray | None, weight: float,
+           sink: float) -> StaticSolution:
     if weight < 0 or not np.isfinite(weight):
         raise ValueError(f"weight must be a non-negative number, got {weight!r}")
     saved = {k: getattr(data, k).copy() for k in ("qpos", "qvel", "act")}
     try:
         if model.njnt and model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE:
             data.qpos[model.jnt_qposadr[0] + 2] -= sink
-        data.qvel[:] = 0.0
+        if qacc is None:  # at rest
+            data.qvel[:] = 0.0
         data.act[:] = 0.0
         mujoco.mj_forward(model, data)
         nu, nv, nefc = model.nu, model.nv, int(data.nefc)
@@ -87,6 +114,10 @@ def static_activations(model: mujoco.MjModel, data: mujoco.MjData, weight: float
             jac = np.asarray(data.efc_J[:nefc * nv]).reshape(nefc, nv).copy()
         bilateral = np.asarray(data.efc_type[:nefc]) == mujoco.mjtConstraint.mjCNSTR_EQUALITY
         target = data.qfrc_bias - data.qfrc_passive - moment.T @ f0
+        if qacc is not None:
+            inertial = np.zeros(nv)
+            mujoco.mj_mulM(model, data, inertial, qacc)
+            target = target + inertial
         a_cols = moment.T * gain[None, :]
         A = np.hstack([a_cols, jac.T])
         reg = np.hstack([weight * np.eye(nu), np.zeros((nu, nefc))])

@@ -161,25 +161,29 @@ class SMSTask(composer.Task):
         self.constraints.update({k: float(v) for k, v in constraints.items()})
         self.switches.update(switches)
 
-    def start_activation(self, physics) -> np.ndarray | None:
+    def start_activation(self, physics, qacc: np.ndarray | None = None) -> np.ndarray | None:
         """The muscle activations that hold the body's present pose at rest (static optimisation,
-        :mod:`sms.envs.body.statics`), put to use by the stage's switches: ``static_activation`` starts
-        every muscle at them (else at 0), ``postural_tone`` adds them to the policy's excitation at every
-        step of the episode (:attr:`tone`; a policy exciting nothing holds the pose).  Tasks call it where
-        an episode's start pose is set; it returns the activations, or None when neither switch is on.
-        Solutions are remembered per pose (a fixed start pose is solved once).
+        :mod:`sms.envs.body.statics`), or with ``qacc`` (``(nv,)``) the ones that give its present pose and
+        velocities that acceleration (:func:`~sms.envs.body.statics.inverse_dynamics_activations`), put to
+        use by the stage's switches: ``static_activation`` starts every muscle at them (else at 0),
+        ``postural_tone`` adds them to the policy's excitation at every step of the episode (:attr:`tone`;
+        a policy exciting nothing holds the pose).  Tasks call it where an episode's start pose is set; it
+        returns the activations, or None when neither switch is on.  Solutions are remembered per state (a
+        fixed start pose is solved once).
         """
         static, tone = self.switches.get("static_activation"), self.switches.get("postural_tone")
         self.tone = None
         if not (static or tone):
             return None
-        from sms.envs.body.statics import set_activations, static_activations
+        from sms.envs.body.statics import inverse_dynamics_activations, set_activations, static_activations
 
         cache = self._static_cache
-        key = np.round(np.asarray(physics.data.qpos), 9).tobytes()
+        state = [physics.data.qpos] if qacc is None else [physics.data.qpos, physics.data.qvel, qacc]
+        key = np.round(np.concatenate([np.ravel(x) for x in state]), 9).tobytes()
         act = cache.get(key)
         if act is None:
-            act = static_activations(physics.model.ptr, physics.data.ptr).activation
+            m, d = physics.model.ptr, physics.data.ptr
+            act = (static_activations(m, d) if qacc is None else inverse_dynamics_activations(m, d, qacc)).activation
             if len(cache) < 64:  # random start phases never repeat: keep the first few only
                 cache[key] = act
         if static:

@@ -33,7 +33,12 @@ start pose, and the policy learns the corrections); ``gait_initiation`` makes th
 the quiet stance walking into the clip (:func:`sms.envs.reference.gait_initiation`: over
 ``initiation_time`` s the clip's clock speeds up from 0 to real time and the pose blends from
 the stance into the clip, which starts at ``initiation_phase``), and every episode starts in
-the stance, still.
+the stance, still.  ``reference_activation`` (with ``static_activation`` or ``postural_tone``) solves that
+activation against the start's velocities and the reference's acceleration (inverse dynamics with the ground's
+contact forces among the unknowns: the static-optimisation step of computed muscle control,
+:func:`sms.envs.body.statics.inverse_dynamics_activations`) instead of at rest, and lowers a start from the
+clip onto the floor (its poses float ~1.2 cm above it on ``myolegs``): reference state initialisation with
+the muscles already doing what the frame needs.
 """
 from __future__ import annotations
 
@@ -137,6 +142,10 @@ class Walk(SMSTask):
             raise ValueError(f"constraint root_scale of task walk must be metres > 0, got {c['root_scale']:g}")
         if not 0.0 <= c["initiation_phase"] < 1.0:
             raise ValueError(f"constraint initiation_phase of task walk must be in [0, 1), got {c['initiation_phase']:g}")
+        if self.switches.get("reference_activation") and not (self.switches.get("static_activation")
+                                                               or self.switches.get("postural_tone")):
+            raise ValueError("switch reference_activation of task walk chooses how the start activation is solved: "
+                             "it needs static_activation or postural_tone on")
         if self.switches.get("quiet_stance") and self.switches.get("gait_initiation"):
             raise ValueError("switches quiet_stance and gait_initiation of task walk exclude each other (the "
                              "reference is the still stance, or the stance walking into the clip): turn one off")
@@ -153,6 +162,10 @@ class Walk(SMSTask):
             # falls behind the reference sees how far (the pelvis' lag in every keypoint's xy), where the pelvis
             # frame hides it; the reward and the endings keep keypoint_frame's comparison
             "reference_in_world": False,
+            # with static_activation or postural_tone: the start activation is the one that gives the start state
+            # the reference's acceleration (inverse dynamics at the reference's velocities, the static-optimisation
+            # step of computed muscle control), not the one that holds the start pose at rest
+            "reference_activation": False,
         }
 
     def default_constraints(self):
@@ -401,14 +414,50 @@ class Walk(SMSTask):
         """Put the body in the reference state at reference time ``t`` (pose, and velocities scaled by playback).
 
         Activations are 0, or with the ``static_activation`` switch (and ``activation``) the ones that hold
-        the pose at rest; ``activation`` also sets the episode's ``postural_tone`` (:meth:`start_activation`).
+        the pose at rest, with ``reference_activation`` too the ones that give it the reference's acceleration
+        (:meth:`reference_acceleration`); ``activation`` also sets the episode's ``postural_tone``
+        (:meth:`start_activation`).
         """
         f = self.reference.frame(t)
+        speed = self.constraints["playback"] if velocities else 0.0
+        qacc = None
+        if activation and self.switches.get("reference_activation"):
+            qacc = self.reference_acceleration(physics, t, speed)
+        self._put_frame(physics, f, speed)
+        if qacc is not None:
+            self._ground(physics)
+        if activation:
+            self.start_activation(physics, qacc)
+        self.current_frame = f
+
+    def _ground(self, physics, reach: float = 0.05) -> float:
+        """Lower a free body onto the floor when its lowest collision geom is less than ``reach`` above a plane
+        (the default clip's poses float 1.1-1.5 cm above it on ``myolegs``, and with no contact the ground can
+        carry nothing in the inverse dynamics); returns how far it was lowered (m)."""
+        import mujoco
+
+        walker = self._walker
+        if not walker.is_free:
+            return 0.0
+        m, d = physics.model.ptr, physics.data.ptr
+        planes = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
+        geoms = [g for g in np.flatnonzero((m.geom_contype > 0) | (m.geom_conaffinity > 0)) if g not in planes]
+        fromto = np.zeros(6)
+        gap = min((mujoco.mj_geomDistance(m, d, int(g), int(p), reach, fromto) for g in geoms for p in planes),
+                  default=reach)
+        if not 0.0 < gap < reach:
+            return 0.0
+        position, quaternion = walker.get_pose(physics)
+        walker.set_pose(physics, position=np.asarray(position) - [0.0, 0.0, gap], quaternion=quaternion)
+        physics.forward()
+        return float(gap)
+
+    def _put_frame(self, physics, f, speed: float) -> None:
+        """The body in reference frame ``f``'s pose, with its velocities times ``speed``, activations 0."""
         walker = self._walker
         joints = [walker.joints[i] for i in self._all_joint_idx]
         b = physics.bind(joints)
         b.qpos = f.qpos[self._all_ref_idx]
-        speed = self.constraints["playback"] if velocities else 0.0
         b.qvel = f.qvel[self._all_ref_idx] * speed
         if walker.is_free:
             p_root, q_root = self._root_pose(f.root_pos, f.root_quat)
@@ -416,9 +465,21 @@ class Walk(SMSTask):
             walker.set_velocity(physics, velocity=f.root_vel * speed, angular_velocity=f.root_angvel * speed)
         physics.data.act[:] = 0.0
         physics.forward()
-        if activation:
-            self.start_activation(physics)
-        self.current_frame = f
+
+    def reference_acceleration(self, physics, t: float, speed: float | None = None) -> np.ndarray:
+        """The body's generalised acceleration (``(nv,)``) when it follows the reference at time ``t`` played at
+        ``speed`` (default: the stage's playback): the change of the velocities the reference gives the body
+        over one of its frame intervals around ``t`` (its velocities are constant within an interval), times
+        ``speed`` squared.  The physics is left in the state at ``t + dt/2``; joints the reference does not
+        move have 0."""
+        speed = self.constraints["playback"] if speed is None else float(speed)
+        ref = self.reference
+        h = 0.5 * ref.dt
+        velocity = []
+        for s in (t - h, t + h):
+            self._put_frame(physics, ref.frame(s), speed)
+            velocity.append(np.array(physics.data.qvel, dtype=np.float64))
+        return (velocity[1] - velocity[0]) / (2 * h) * speed
 
     def replay_to(self, physics, t: float) -> None:
         """Kinematic replay: the physics set to the reference at time ``t`` (used by ``policy=reference``)."""
