@@ -626,13 +626,15 @@ def test_gait_initiation_starts_in_the_stance_still_and_walks_into_the_clip():
 def test_reference_activation_starts_the_clip_grounded_with_the_inverse_dynamics_activation():
     """``reference_activation``: a start from the clip at a random phase is lowered onto the floor (the clip's
     poses float ~1.2 cm above it on myolegs) and its activation is solved against the reference's velocities and
-    acceleration, not at rest; without static_activation or postural_tone it would do nothing and is refused."""
+    acceleration, not at rest (the tone stays the one at rest); without static_activation it would do nothing
+    and is refused."""
     from sms.envs.body.statics import inverse_dynamics_activations
     from sms.envs.tasks import build_composer_env
 
     envs = {}
     for name, extra in (("rest", {}), ("reference", {"reference_activation": True})):
-        env = build_composer_env("walk", stage=_clip_stage(static_activation=True, **extra), body="myolegs", seed=0)
+        env = build_composer_env("walk", stage=_clip_stage(static_activation=True, postural_tone=True, **extra),
+                                 body="myolegs", seed=0)
         env.reset()
         envs[name] = env
     rest, ref = envs["rest"], envs["reference"]
@@ -643,6 +645,13 @@ def test_reference_activation_starts_the_clip_grounded_with_the_inverse_dynamics
     assert 0.002 < lowered < 0.03
     act_rest, act_ref = rest.physics.data.act.copy(), ref.physics.data.act.copy()
     assert np.abs(act_ref - act_rest).max() > 0.05
+    np.testing.assert_allclose(rest.task.tone, act_rest)  # the tone is the activation at rest in both
+    from sms.envs.body.statics import static_activations
+
+    saved = ref.physics.data.act.copy()
+    ref.physics.data.act[:] = 0.0
+    np.testing.assert_allclose(ref.task.tone, static_activations(ref.physics.model.ptr, ref.physics.data.ptr).activation)
+    ref.physics.data.act[:] = saved
     # the start's activation is the inverse-dynamics solution at the start state
     task, physics = ref.task, ref.physics
     state = physics.data.qpos.copy(), physics.data.qvel.copy()
@@ -652,8 +661,8 @@ def test_reference_activation_starts_the_clip_grounded_with_the_inverse_dynamics
     physics.forward()
     solved = inverse_dynamics_activations(physics.model.ptr, physics.data.ptr, qacc).activation
     np.testing.assert_allclose(act_ref, solved, atol=1e-6)
-    with pytest.raises(ValueError, match="reference_activation of task walk .* needs static_activation or postural_tone"):
-        task.apply_stage({}, {}, {"static_activation": False, "postural_tone": False})
+    with pytest.raises(ValueError, match="reference_activation of task walk .* needs static_activation on"):
+        task.apply_stage({}, {}, {"static_activation": False})
     assert task.switches["static_activation"]  # (left as it was)
     for env in envs.values():
         env.close()

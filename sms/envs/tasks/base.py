@@ -163,34 +163,44 @@ class SMSTask(composer.Task):
 
     def start_activation(self, physics, qacc: np.ndarray | None = None) -> np.ndarray | None:
         """The muscle activations that hold the body's present pose at rest (static optimisation,
-        :mod:`sms.envs.body.statics`), or with ``qacc`` (``(nv,)``) the ones that give its present pose and
-        velocities that acceleration (:func:`~sms.envs.body.statics.inverse_dynamics_activations`), put to
-        use by the stage's switches: ``static_activation`` starts every muscle at them (else at 0),
-        ``postural_tone`` adds them to the policy's excitation at every step of the episode (:attr:`tone`;
-        a policy exciting nothing holds the pose).  Tasks call it where an episode's start pose is set; it
-        returns the activations, or None when neither switch is on.  Solutions are remembered per state (a
-        fixed start pose is solved once).
+        :mod:`sms.envs.body.statics`), put to use by the stage's switches: ``static_activation`` starts
+        every muscle at them (else at 0), ``postural_tone`` adds them to the policy's excitation at every
+        step of the episode (:attr:`tone`; a policy exciting nothing holds the pose).  With ``qacc``
+        (``(nv,)``) the start is instead the activation that gives the present pose and velocities that
+        acceleration (:func:`~sms.envs.body.statics.inverse_dynamics_activations`); the tone stays the one at
+        rest.  Tasks call it where an episode's start pose is set; it returns the start activation (the tone
+        with ``postural_tone`` alone), or None when neither switch is on.  Solutions are remembered per state
+        (a fixed start pose is solved once).
         """
         static, tone = self.switches.get("static_activation"), self.switches.get("postural_tone")
         self.tone = None
         if not (static or tone):
             return None
-        from sms.envs.body.statics import inverse_dynamics_activations, set_activations, static_activations
+        from sms.envs.body.statics import set_activations
+
+        rest = self._solved_activation(physics, None) if (tone or qacc is None) else None
+        start = self._solved_activation(physics, qacc) if (static and qacc is not None) else rest
+        if static:
+            set_activations(physics.model.ptr, physics.data.ptr, start)
+            physics.forward()
+        if tone:
+            self.tone = np.asarray(rest, dtype=np.float64).copy()
+        return start
+
+    def _solved_activation(self, physics, qacc: np.ndarray | None) -> np.ndarray:
+        """:func:`~sms.envs.body.statics.static_activations` of the present state (with ``qacc``:
+        :func:`~sms.envs.body.statics.inverse_dynamics_activations`), remembered for the first 64 states."""
+        from sms.envs.body.statics import inverse_dynamics_activations, static_activations
 
         cache = self._static_cache
         state = [physics.data.qpos] if qacc is None else [physics.data.qpos, physics.data.qvel, qacc]
-        key = np.round(np.concatenate([np.ravel(x) for x in state]), 9).tobytes()
+        key = np.round(np.concatenate([np.ravel(x) for x in state]), 9).tobytes() + (b"r" if qacc is None else b"d")
         act = cache.get(key)
         if act is None:
             m, d = physics.model.ptr, physics.data.ptr
             act = (static_activations(m, d) if qacc is None else inverse_dynamics_activations(m, d, qacc)).activation
             if len(cache) < 64:  # random start phases never repeat: keep the first few only
                 cache[key] = act
-        if static:
-            set_activations(physics.model.ptr, physics.data.ptr, act)
-            physics.forward()
-        if tone:
-            self.tone = np.asarray(act, dtype=np.float64).copy()
         return act
 
     @staticmethod

@@ -33,12 +33,12 @@ start pose, and the policy learns the corrections); ``gait_initiation`` makes th
 the quiet stance walking into the clip (:func:`sms.envs.reference.gait_initiation`: over
 ``initiation_time`` s the clip's clock speeds up from 0 to real time and the pose blends from
 the stance into the clip, which starts at ``initiation_phase``), and every episode starts in
-the stance, still.  ``reference_activation`` (with ``static_activation`` or ``postural_tone``) solves that
+the stance, still.  ``reference_activation`` (with ``static_activation``) solves the start
 activation against the start's velocities and the reference's acceleration (inverse dynamics with the ground's
 contact forces among the unknowns: the static-optimisation step of computed muscle control,
 :func:`sms.envs.body.statics.inverse_dynamics_activations`) instead of at rest, and lowers a start from the
 clip onto the floor (its poses float ~1.2 cm above it on ``myolegs``): reference state initialisation with
-the muscles already doing what the frame needs.
+the muscles already doing what the frame needs (the ``postural_tone`` stays the activation at rest).
 """
 from __future__ import annotations
 
@@ -142,10 +142,9 @@ class Walk(SMSTask):
             raise ValueError(f"constraint root_scale of task walk must be metres > 0, got {c['root_scale']:g}")
         if not 0.0 <= c["initiation_phase"] < 1.0:
             raise ValueError(f"constraint initiation_phase of task walk must be in [0, 1), got {c['initiation_phase']:g}")
-        if self.switches.get("reference_activation") and not (self.switches.get("static_activation")
-                                                               or self.switches.get("postural_tone")):
+        if self.switches.get("reference_activation") and not self.switches.get("static_activation"):
             raise ValueError("switch reference_activation of task walk chooses how the start activation is solved: "
-                             "it needs static_activation or postural_tone on")
+                             "it needs static_activation on")
         if self.switches.get("quiet_stance") and self.switches.get("gait_initiation"):
             raise ValueError("switches quiet_stance and gait_initiation of task walk exclude each other (the "
                              "reference is the still stance, or the stance walking into the clip): turn one off")
@@ -162,9 +161,9 @@ class Walk(SMSTask):
             # falls behind the reference sees how far (the pelvis' lag in every keypoint's xy), where the pelvis
             # frame hides it; the reward and the endings keep keypoint_frame's comparison
             "reference_in_world": False,
-            # with static_activation or postural_tone: the start activation is the one that gives the start state
-            # the reference's acceleration (inverse dynamics at the reference's velocities, the static-optimisation
-            # step of computed muscle control), not the one that holds the start pose at rest
+            # with static_activation: the start activation is the one that gives the start state the reference's
+            # acceleration (inverse dynamics at the reference's velocities, the static-optimisation step of computed
+            # muscle control), not the one that holds the start pose at rest (postural_tone's stays that one)
             "reference_activation": False,
         }
 
