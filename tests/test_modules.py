@@ -644,9 +644,11 @@ def test_every_layout_is_sized_from_specs_and_its_update_moves_every_network(lay
 @pytest.mark.parametrize("layout,critic", LAYOUT_CASES)
 @pytest.mark.parametrize("amplitude", [0.0, 0.3])
 def test_direct_path_equals_torchrls_functional_path(layout, critic, amplitude):
-    """The loss's direct path (actor net called directly, batched twin critics) against the
+    """The loss's direct path (actor net called directly, batched twin critics, their first layer's features
+    part shared by the TD and actor losses) against the
     same loss through TorchRL's distribution and vmap over functional parameters."""
     fast = layout_agent(layout, critic, amplitude=amplitude, state=True, init_alpha=0.3)
+    assert fast.loss.__dict__["_q_plan"].split  # (the first layer in a features and an action part)
     slow = copy.deepcopy(fast)
     slow.loss.__dict__["_actor_direct"] = None
     slow.loss.__dict__["_q_plan"] = None

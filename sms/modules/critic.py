@@ -46,6 +46,7 @@ class QNet(nn.Module):
             width = self.encoder.out_features
         else:
             self.encoder, width = None, int(features)
+        self.features_width = width  # the head's first inputs are the features, then the excitation
         self.head = mlp(width + n_units, hidden, 1, activation)
         #: optional parameter-free map applied to the action input (the flat reference sets the
         #: policy's action -> excitation map here, so a plain SACLoss asks about applied excitations)

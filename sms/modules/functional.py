@@ -201,6 +201,23 @@ def _module_keys(module: nn.Module, prefix: Key) -> set[Key]:
     return {prefix + tuple(n.split(".")) for n in names}
 
 
+def _columns(prefix: Key, start: int, stop: int | None) -> Plan:
+    """A plan of the first ``nn.Linear`` of a head (at ``prefix``) over its input columns ``start:stop`` only,
+    without the bias: ``W[:, start:stop] x`` (the weights' column slice is a view, read in place)."""
+    wk = prefix + ("weight",)
+
+    def plan(p: Params, e: int | None, x: Tensor, stacked: bool) -> tuple[Tensor, bool]:
+        w = p[wk][..., start:stop]
+        if e is None:
+            return F.linear(x, w), False
+        out = w.shape[-2]
+        if not stacked:  # one product against the E column blocks side by side ((E, out) rows: a view)
+            return F.linear(x, w.reshape(e * out, w.shape[-1])).unflatten(-1, (e, out)).movedim(-2, 0), True
+        return torch.bmm(x.reshape(e, -1, x.shape[-1]), w.transpose(1, 2)).view(*x.shape[:-1], out), True
+
+    return plan
+
+
 class QPlan:
     """The two halves of a :class:`~sms.modules.critic.QNet`'s forward over given parameters.
 
@@ -208,16 +225,41 @@ class QPlan:
     that read a shared encoder's features) and ``head(p, e, features, stacked, action) -> (E, *batch)``
     (the Q values).  Splitting them lets a loss encode the observations once and ask the
     critics about two actions (the replayed one and the policy's).
+
+    The head's first layer is applied in two parts, ``W_f features + b`` (:meth:`features_part`) and
+    ``W_a action``, so that a loss asking the same critics about two actions in the same states computes
+    the larger, features part once (the TD loss's, detached, for the actor loss; walk on ``myolegs``:
+    640 feature columns against 80 action ones) and differentiates the actor loss through the action's
+    columns only.  The sum is the concatenated product's, in another order of additions.
     """
 
-    def __init__(self, encode: EncoderPlan | None, head: Plan, action_transform):
+    def __init__(self, encode: EncoderPlan | None, head: Plan, action_transform, first: Key | None = None,
+                 n_features: int | None = None, rest: Plan | None = None):
         self.encode, self._head, self.action_transform = encode, head, action_transform
+        self.split = first is not None
+        if self.split:
+            self._features_w, self._action_w = _columns(first, 0, n_features), _columns(first, n_features, None)
+            self._bias, self._rest = first + ("bias",), rest
 
-    def head(self, p: Params, e: int | None, features: Tensor, stacked: bool, action: Tensor) -> Tensor:
+    def features_part(self, p: Params, e: int | None, features: Tensor, stacked: bool) -> tuple[Tensor, bool]:
+        """``W_f features + b`` of the head's first layer (``(E, *batch, width)`` stacked, or ``(*batch,
+        width)`` when ``e`` is None); only with :attr:`split`."""
+        y, stacked = self._features_w(p, e, features, stacked)
+        b = p[self._bias]
+        return y + (b if e is None else b.view(e, *(1,) * (y.dim() - 2), b.shape[-1])), stacked
+
+    def head(self, p: Params, e: int | None, features: Tensor, stacked: bool, action: Tensor,
+             partial: "tuple[Tensor, bool] | None" = None) -> Tensor:
+        """Q of every critic for ``action``; ``partial``: :meth:`features_part` of these ``features`` with
+        these parameters' values, when the caller has it (``features`` is then not read)."""
         if self.action_transform is not None:
             action = self.action_transform(action)
-        x, stacked = _join([(features, stacked), (action, False)], e)
-        return self._head(p, e, x, stacked)[0].squeeze(-1)
+        if not self.split:
+            x, stacked = _join([(features, stacked), (action, False)], e)
+            return self._head(p, e, x, stacked)[0].squeeze(-1)
+        y, stacked = self.features_part(p, e, features, stacked) if partial is None else partial
+        ya, _ = self._action_w(p, e, action, False)
+        return self._rest(p, e, y + ya, stacked)[0].squeeze(-1)
 
 
 def compile_qnet(module: nn.Module) -> QPlan | None:
@@ -237,11 +279,22 @@ def compile_qnet(module: nn.Module) -> QPlan | None:
         encode, ek = (None, set()) if module.encoder is None else compile_encoder(module.encoder,
                                                                                  prefix + ("encoder",))
         head, hk = compile_module(module.head, prefix + ("head",))
+        split = {}
+        children = list(module.head.named_children())
+        if children and isinstance(children[0][1], nn.Linear) and children[0][1].bias is not None:
+            name, first = children[0]
+            n_features = module.features_width
+            if 0 < n_features < first.in_features:
+                tail = nn.Sequential()
+                for n, child in children[1:]:
+                    tail.add_module(n, child)
+                rest, _ = compile_module(tail, prefix + ("head",))
+                split = dict(first=prefix + ("head", name), n_features=n_features, rest=rest)
     except Unsupported:
         return None
     if _module_keys(root, ()) - (ek | hk):  # a parameter or buffer the plan would ignore
         return None
-    return QPlan(encode, head, module.action_transform)
+    return QPlan(encode, head, module.action_transform, **split)
 
 
 def compile_plain_encoder(module: nn.Module) -> EncoderPlan | None:

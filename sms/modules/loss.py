@@ -355,13 +355,23 @@ class HierarchicalSACLoss(SACLoss):
             return None
         return plan.encode(self._param_map(which), self.num_qvalue_nets, entries)
 
-    def _q(self, tensordict: TensorDictBase, features, action: Tensor, which: str) -> Tensor:
+    def _features_part(self, features, which: str):
+        """The critics' first layer over ``features`` alone with the ``which`` parameters (``(values,
+        stacked)``, :meth:`~sms.modules.functional.QPlan.features_part`), or None where the plan does not
+        split its first layer."""
+        plan = self.__dict__["_q_plan"]
+        if plan is None or not plan.split or features is None:
+            return None
+        return plan.features_part(self._param_map(which), self.num_qvalue_nets, *features)
+
+    def _q(self, tensordict: TensorDictBase, features, action: Tensor, which: str, partial=None) -> Tensor:
         """Q of every critic, ``(num_qvalue_nets, *batch)``, for ``action`` in the states of ``tensordict``
-        encoded as ``features`` (from :meth:`_critic_features`) with the ``which`` parameters."""
+        encoded as ``features`` (from :meth:`_critic_features`) with the ``which`` parameters; ``partial``:
+        :meth:`_features_part` of those features with those parameters' values, when the caller has it."""
         plan = self.__dict__["_q_plan"]
         if plan is not None:
             y, stacked = features
-            return plan.head(self._param_map(which), self.num_qvalue_nets, y, stacked, action)
+            return plan.head(self._param_map(which), self.num_qvalue_nets, y, stacked, action, partial)
         params = {"online": self.qvalue_network_params, "target": self.target_qvalue_network_params,
                   "detached": self._cached_detached_qvalue_params}[which]
         if self.shared_critic_encoder:
@@ -377,16 +387,17 @@ class HierarchicalSACLoss(SACLoss):
         return None if features is None else (features[0].detach(), features[1])
 
     # ---- losses -----------------------------------------------------------------------
-    def actor_loss(self, tensordict: TensorDictBase, features=None,
-                   ctx: _Context | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    def actor_loss(self, tensordict: TensorDictBase, features=None, ctx: _Context | None = None,
+                   partial=None) -> tuple[Tensor, dict[str, Tensor]]:
         """The actor loss; ``features``: the critics' encoding of ``tensordict``'s observations when the
-        caller has it (the TD loss computes it), else it is computed here."""
+        caller has it (the TD loss computes it), else it is computed here; ``partial``: the critics' first
+        layer over those features (the TD loss's, detached: :meth:`_features_part`), when the caller has it."""
         ctx = self._context(tensordict) if ctx is None else ctx
         excitation, lp_group, lp_unit = self._draw(tensordict, ctx.active)
         if features is None:
             with torch.no_grad():
                 features = self._critic_features(tensordict, "online")
-        min_q = self._q(tensordict, self._detached(features), excitation, "detached").min(0)[0]
+        min_q = self._q(tensordict, self._detached(features), excitation, "detached", partial).min(0)[0]
         alpha = ctx.alpha
         loss_actor = alpha[0] * lp_group - min_q
         if ctx.active:
@@ -424,18 +435,21 @@ class HierarchicalSACLoss(SACLoss):
 
     def qvalue_v2_loss(self, tensordict: TensorDictBase, features=None,
                        ctx: _Context | None = None) -> tuple[Tensor, dict[str, Tensor]]:
-        """The twin critics' TD loss; the metadata holds ``td_error`` and ``features`` (the critics'
-        encoding of the observations, for :meth:`actor_loss`)."""
+        """The twin critics' TD loss; the metadata holds ``td_error``, ``features`` (the critics'
+        encoding of the observations, for :meth:`actor_loss`) and ``partial`` (their first layer over those
+        features, detached, or None: :meth:`_features_part`)."""
         ctx = self._context(tensordict) if ctx is None else ctx
         target_value = self._compute_target_v2(tensordict, ctx)
         if features is None:
             features = self._critic_features(tensordict, "online")
-        pred_val = self._q(tensordict, features, tensordict.get(self.tensor_keys.action), "online")
+        partial = self._features_part(features, "online")
+        pred_val = self._q(tensordict, features, tensordict.get(self.tensor_keys.action), "online", partial)
         td_error = abs(pred_val - target_value)
         loss_qval = distance_loss(pred_val, target_value.expand_as(pred_val),
                                   loss_function=self.loss_function).sum(0)
         loss_qval = self._reduce_loss(loss_qval, tensordict=tensordict, weights=ctx.weights)
-        return loss_qval, {"td_error": td_error.detach().max(0)[0], "features": features}
+        return loss_qval, {"td_error": td_error.detach().max(0)[0], "features": features,
+                           "partial": self._detached(partial)}
 
     def alpha_loss(self, log_prob_group: Tensor, log_prob_unit: Tensor | None = None) -> Tensor:
         """Temperature loss, summed over the heads; the unit head counts only when given (``A > 0``),
@@ -466,7 +480,7 @@ class HierarchicalSACLoss(SACLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         ctx = self._context(tensordict)
         loss_qvalue, value_metadata = self.qvalue_v2_loss(tensordict, ctx=ctx)
-        loss_actor, meta = self.actor_loss(tensordict, value_metadata["features"], ctx)
+        loss_actor, meta = self.actor_loss(tensordict, value_metadata["features"], ctx, value_metadata["partial"])
         lp_group, lp_unit = meta["log_prob_group"], meta["log_prob_unit"]
         loss_alpha = self._reduce_loss(self.alpha_loss(lp_group, lp_unit), tensordict=tensordict,
                                        weights=ctx.weights)
