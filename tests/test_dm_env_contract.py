@@ -45,7 +45,7 @@ def envs():
 def _enter_stage(task, stage) -> None:
     """What ``build_composer_env`` does for a stage: the defaults, then the stage's weights and constraints."""
     task.reward_weights = dict.fromkeys(task.reward_terms, 1.0)
-    task.constraints = dict(task.default_constraints())
+    task.constraints = task.all_default_constraints()
     task.apply_stage(stage.reward_weights, stage.constraints)
 
 

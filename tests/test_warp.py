@@ -60,6 +60,8 @@ SCENES = {
     "walk_strict": ("walk", "myolegs", _stage("walk", 3, max_keypoint_error=10.0), {}),
     # stage 2 with the reference observation in the world (reference_in_world): the pelvis' lag is observed
     "walk_world_obs": ("walk", "myolegs", _switched(_stage("walk", 2), reference_in_world=True), {}),
+    # stage 1 with muscle-length PD actions (length_pd): the law before every substep, on every world
+    "walk_pd": ("walk", "myolegs", _switched(_stage("walk", 1), length_pd=True), {}),
     "manip": ("manip", None, 1, {"senses": NO_VISION}),
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }
@@ -82,6 +84,7 @@ TOLERANCE = {
     "walk_relaxed": {"default": 0.02, ("observation", "touch"): 0.07},
     "walk_world_obs": {"default": 0.02, ("observation", "touch"): 0.07},
     "walk_strict": {"default": 0.02, ("observation", "touch"): 0.07},
+    "walk_pd": {"default": 0.02, ("observation", "touch"): 0.07},
     # (the bottle at rest: velocities ~1e-3 m/s, tilt ~5e-5 rad: absolute bounds for the angle, in rad)
     "manip": {"default": 0.05, ("state", "object_velocity"): 0.2, ("reward_inputs", "orientation"): ("abs", 2e-4),
               ("reward_terms", "orientation"): ("abs", 2e-4)},

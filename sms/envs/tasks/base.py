@@ -61,6 +61,21 @@ FAULT_WARNINGS = {
 FAULTS: tuple[str, ...] = tuple(FAULT_WARNINGS) + ("non_finite_state", "physics_error", "non_finite_action")
 
 
+#: constraints and switches of every task (each task's own defaults are added to them)
+COMMON_CONSTRAINTS: dict[str, float] = {
+    # length_pd: the PD law's gains, kp = pd_kp x the muscle's peak force per metre of length error and
+    # kd = pd_kd x kp (s); KINESIS's 5 and 0.1 (sms.envs.body.muscle_pd)
+    "pd_kp": 5.0,
+    "pd_kd": 0.1,
+}
+COMMON_SWITCHES: dict[str, bool] = {
+    # the excitation e of each muscle is its target length lo + e (hi - lo) over its length range, and a PD law
+    # sets the control before every physics substep (muscle-length PD actions, KINESIS; sms.envs.body.muscle_pd);
+    # a postural tone adds to the law's control
+    "length_pd": False,
+}
+
+
 class SMSTask(composer.Task):
     """A composer task with named reward terms, per-stage weights and fault detection.
 
@@ -101,8 +116,10 @@ class SMSTask(composer.Task):
         self._walker = walker
         self._arena = arena
         self.reward_weights = {**dict.fromkeys(self.reward_terms, 1.0), **self.default_weights}
-        self.constraints: dict[str, float] = dict(self.default_constraints())
-        self.switches: dict[str, bool] = dict(self.default_switches())
+        self.constraints: dict[str, float] = self.all_default_constraints()
+        self.switches: dict[str, bool] = {**COMMON_SWITCHES, **self.default_switches()}
+        self._pd = None  # the muscle-length PD law of the compiled body (length_pd switch; built on first use)
+        self._pd_target: np.ndarray | None = None  # this step's target lengths
         self.apply_stage(reward_weights or {}, constraints or {})
         #: the constraints before any curriculum stage is applied (defaults and construction arguments)
         self.base_constraints: dict[str, float] = dict(self.constraints)
@@ -124,6 +141,10 @@ class SMSTask(composer.Task):
         """Stage-overridable constraints with their defaults: the numbers of the reward kernel and of the
         episode (tolerances, thresholds, kernel widths, reference speed), all floats."""
         return {}
+
+    def all_default_constraints(self) -> dict[str, float]:
+        """Every constraint with its default: :data:`COMMON_CONSTRAINTS` and the task's own."""
+        return {**COMMON_CONSTRAINTS, **self.default_constraints()}
 
     def default_switches(self) -> Mapping[str, bool]:
         """Stage-overridable on/off settings of the scene with their defaults (which welds hold the
@@ -157,6 +178,13 @@ class SMSTask(composer.Task):
         not_bool = {k: v for k, v in switches.items() if not isinstance(v, bool)}
         if not_bool:
             raise ValueError(f"switch(es) {not_bool} of task {type(self).__name__} must be true or false")
+        merged = {**self.constraints, **{k: float(v) for k, v in constraints.items()}}
+        if not (np.isfinite(merged["pd_kp"]) and merged["pd_kp"] > 0):
+            raise ValueError(f"constraint pd_kp of task {type(self).__name__} must be a number > 0 (kp per peak force "
+                             f"and metre), got {merged['pd_kp']:g}")
+        if not (np.isfinite(merged["pd_kd"]) and merged["pd_kd"] >= 0):
+            raise ValueError(f"constraint pd_kd of task {type(self).__name__} must be a number >= 0 (kd per kp, s), "
+                             f"got {merged['pd_kd']:g}")
         self.reward_weights.update({k: float(v) for k, v in reward_weights.items()})
         self.constraints.update({k: float(v) for k, v in constraints.items()})
         self.switches.update(switches)
@@ -252,13 +280,36 @@ class SMSTask(composer.Task):
         # Excitations are neural drive in [0, 1]: finite values outside are clipped (not a fault).  A NaN or
         # +/-inf is the fault "non_finite_action": it never reaches MuJoCo (NaN, -inf -> 0, +inf -> 1 for this
         # last step) and the episode ends truncated with reward 0.  A postural tone adds to it, before the clip.
+        # With the length_pd switch the (clipped) excitation is each muscle's target length instead, and the
+        # control is set before every substep (before_substep), the tone added to the PD law's.
         action = np.asarray(action, dtype=np.float64)
         self._bad_action = not np.isfinite(action).all()
         if self._bad_action:
             action = np.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0)
+        if self.switches.get("length_pd"):
+            self._pd_target = self.muscle_pd(physics).target_length(np.clip(action, 0.0, 1.0))
+            return
+        self._pd_target = None
         if self.tone is not None:
             action = action + self.tone
         physics.set_control(np.clip(action, 0.0, 1.0))
+
+    def before_substep(self, physics, action, random_state):
+        if self._pd_target is not None:
+            d = physics.data
+            u = self.muscle_pd(physics).control(self._pd_target, np.asarray(d.actuator_length),
+                                                np.asarray(d.actuator_velocity))
+            physics.set_control(np.clip(u if self.tone is None else u + self.tone, 0.0, 1.0))
+
+    def muscle_pd(self, physics):
+        """The muscle-length PD law of this body (:class:`sms.envs.body.muscle_pd.MusclePD`) with the stage's
+        ``pd_kp`` and ``pd_kd``."""
+        key = (self.constraints["pd_kp"], self.constraints["pd_kd"])
+        if self._pd is None or self._pd[0] != key:
+            from sms.envs.body.muscle_pd import MusclePD
+
+            self._pd = (key, MusclePD.from_model(physics.model.ptr, kp_scale=key[0], kd_scale=key[1]))
+        return self._pd[1]
 
     def after_step(self, physics, random_state):
         self.fault = "non_finite_action" if self._bad_action else detect_fault(physics)

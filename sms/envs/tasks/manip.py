@@ -308,6 +308,7 @@ class Manip(SMSTask):
         return self._target_start + self._direction * travel * RIGHT
 
     def before_substep(self, physics, action, random_state):
+        super().before_substep(physics, action, random_state)
         self._target.set_mocap(physics, position=self.target_position(float(physics.data.time)))
 
     def reward_inputs(self, physics) -> dict:

@@ -150,6 +150,27 @@ class WarpEnv(EnvBase):
     def _view(self, name: str) -> torch.Tensor:
         return self.physics.view(name)
 
+    def _pd_hook(self, excitation: torch.Tensor, ctrl_view: torch.Tensor, task_hook):
+        """The ``length_pd`` switch's substep hook (:meth:`SMSTask.before_substep` on every world): the control
+        that drives each muscle toward the excitation's target length, from the lengths and velocities before
+        the substep, the tone added; then the task's own hook."""
+        key = (self._task.constraints["pd_kp"], self._task.constraints["pd_kd"])
+        cached = self.__dict__.get("_pd")
+        if cached is None or cached[0] != key:
+            pd = self._task.muscle_pd(self._template.physics).to(dtype=torch.float64, device=self.device)
+            cached = self.__dict__["_pd"] = (key, pd)
+        pd = cached[1]
+        target = pd.target_length(excitation)
+        length, velocity, tone = self._view("actuator_length"), self._view("actuator_velocity"), self._tone
+
+        def before_substep():
+            u = pd.control(target, length.to(torch.float64), velocity.to(torch.float64))
+            ctrl_view[:] = (u + tone).clamp(0.0, 1.0).to(ctrl_view.dtype)
+            if task_hook is not None:
+                task_hook()
+
+        return before_substep
+
     def _observe(self, worlds: torch.Tensor | None) -> dict[tuple[str, str], torch.Tensor]:
         senses = self._senses.observe(self._view, self._steps, worlds)
         task_obs = self._batched.observables(self._view)
@@ -288,11 +309,15 @@ class WarpEnv(EnvBase):
         n = self.num_worlds
         action = tensordict.get(self._excitation_key).to(self.device, torch.float64).reshape(n, self.n_units)
         bad_action = ~torch.isfinite(action).all(-1)
-        ctrl = (torch.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0) + self._tone).clamp(0.0, 1.0)
+        action = torch.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0)
         ctrl_view = self._view("ctrl")
-        ctrl_view[:] = ctrl.to(ctrl_view.dtype)
+        hook = self._batched.substep_hook(self.physics)
+        if self._task.switches.get("length_pd"):  # the excitation is a target length: the PD law before each substep
+            hook = self._pd_hook(action.clamp(0.0, 1.0), ctrl_view, hook)
+        else:
+            ctrl_view[:] = (action + self._tone).clamp(0.0, 1.0).to(ctrl_view.dtype)
         self.physics.clear_overflow()
-        self.physics.step(self.substeps, self._batched.substep_hook(self.physics))
+        self.physics.step(self.substeps, hook)
         if self.eyes is not None:
             self.eyes.invalidate()
         for _ in range(self.substeps):  # composer's clock: float64, one timestep per substep
