@@ -5,6 +5,7 @@ what is asserted is that each benchmark measures what it says it does.
 """
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -444,3 +445,26 @@ def test_device_check_prints_a_line_per_figure_and_goes_on_after_a_failed_part(c
     with pytest.raises(SystemExit) as e:
         device_check.main(["--only", "compile,cameras"])
     assert e.value.code == 2 and "unknown part 'cameras'" in capsys.readouterr().err
+
+
+def test_walk_starts_zeroes_the_velocities_it_names_and_only_while_asked():
+    from bench.walk_starts import STARTS, _velocities
+    from sms.envs.tasks import build_composer_env
+
+    env = build_composer_env("walk", stage=3, body="myolegs", seed=0)  # (stage 3: the clip at a random phase)
+    task = env.task
+
+    def joint_speed():
+        return np.abs(env.physics.bind([task.walker.joints[i] for i in task._all_joint_idx]).qvel).max()
+
+    with _velocities("pelvis"):
+        env.reset()
+        assert joint_speed() == 0.0 and np.abs(env.physics.data.qvel[:6]).max() > 0.1
+    with _velocities("none"):
+        env.reset()
+        assert np.abs(env.physics.data.qvel).max() == 0.0
+    env.reset()  # the wrapper is gone: the clip's velocities again
+    assert joint_speed() > 0.1
+    assert set(STARTS) == {"gait_initiation", "clip", "clip_pelvis_velocity", "clip_still",
+                           "clip_reference_activation"}
+    env.close()
