@@ -118,6 +118,17 @@ def test_length_pd_holds_the_stance_at_its_own_lengths_and_runs_every_substep(mo
     pulled_low, _ = _hold(env, np.zeros(physics.model.nu))
     assert held_steps == 50 and held_low > height0 - 0.05, (held_low, height0)
     assert pulled_low < held_low - 0.05, (pulled_low, held_low)
+    # pd_center 1: the targets are around the start's lengths, and an excitation of 0.5 holds the start
+    env.reset()
+    start = np.array(physics.data.actuator_length)
+    task.apply_stage({}, {"pd_center": 1.0})
+    env.step(np.full(physics.model.nu, 0.5))
+    np.testing.assert_allclose(task._pd_target, start)
+    centred_low, centred_steps = _hold(env, np.full(physics.model.nu, 0.5))
+    assert centred_steps == 50 and centred_low > height0 - 0.05
+    with pytest.raises(ValueError, match="constraint pd_center of task Walk must be 0 .* or 1"):
+        task.apply_stage({}, {"pd_center": 0.5})
+    task.apply_stage({}, {"pd_center": 0.0})
     # the gains are stage constraints: refused when impossible, and they reach the law
     with pytest.raises(ValueError, match="constraint pd_kp of task Walk must be a number > 0"):
         task.apply_stage({}, {"pd_kp": -1.0})

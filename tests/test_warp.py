@@ -60,8 +60,9 @@ SCENES = {
     "walk_strict": ("walk", "myolegs", _stage("walk", 3, max_keypoint_error=10.0), {}),
     # stage 2 with the reference observation in the world (reference_in_world): the pelvis' lag is observed
     "walk_world_obs": ("walk", "myolegs", _switched(_stage("walk", 2), reference_in_world=True), {}),
-    # stage 1 with muscle-length PD actions (length_pd): the law before every substep, on every world
-    "walk_pd": ("walk", "myolegs", _switched(_stage("walk", 1), length_pd=True), {}),
+    # stage 1 with muscle-length PD actions (length_pd) around each world's start lengths (pd_center): the law
+    # before every substep, on every world
+    "walk_pd": ("walk", "myolegs", _switched(_stage("walk", 1, pd_center=1.0), length_pd=True), {}),
     "manip": ("manip", None, 1, {"senses": NO_VISION}),
     "bike": ("bike", None, _stage("bike", max_error=10.0), {}),
 }

@@ -14,7 +14,9 @@ quadratic curves of the normalised length ``L`` and velocity ``V``, written here
 runs for every muscle at once, on numpy for the composer backend and on torch for MuJoCo Warp's worlds).
 The law is evaluated before every physics substep.  ``sms`` maps an excitation ``e`` in [0, 1] to the target
 length ``l* = lo + e (hi - lo)`` over the actuator's ``lengthrange`` (KINESIS maps its action over
-``[0, hi]``): ``e`` is the fraction of the muscle's range it is told to sit at.
+``[0, hi]``): ``e`` is the fraction of the muscle's range it is told to sit at; or (``pd_center``) to
+``l* = l0 + (2 e - 1) (hi - lo)`` around the muscle's length ``l0`` at the episode's start, so that
+``e = 0.5`` holds the start pose, as exciting nothing does with a postural tone.
 """
 from __future__ import annotations
 
@@ -126,9 +128,13 @@ class MusclePD:
         return -self.force * self.fpmax * fp
 
     # ---------------------------------------------------------------- the law
-    def target_length(self, excitation):
-        """``l* = lo + e (hi - lo)`` of excitations ``e`` (``(..., nu)``) in [0, 1]."""
-        return self.lo + excitation * (self.hi - self.lo)
+    def target_length(self, excitation, center=None):
+        """The target lengths of excitations ``e`` (``(..., nu)``) in [0, 1]: ``l* = lo + e (hi - lo)`` over the
+        length range, or with ``center`` (lengths, e.g. the episode's start pose's) ``l* = center + (2 e - 1)
+        (hi - lo)``: ``e = 0.5`` holds that pose, 0 and 1 move the target a whole range either way."""
+        if center is None:
+            return self.lo + excitation * (self.hi - self.lo)
+        return center + (2.0 * excitation - 1.0) * (self.hi - self.lo)
 
     def force_command(self, target, length, velocity):
         """The PD force ``clip(kp (l* - l) - kd v, -F0, 0)`` (N)."""

@@ -67,6 +67,9 @@ COMMON_CONSTRAINTS: dict[str, float] = {
     # kd = pd_kd x kp (s); KINESIS's 5 and 0.1 (sms.envs.body.muscle_pd)
     "pd_kp": 5.0,
     "pd_kd": 0.1,
+    # length_pd's targets: 0, over each muscle's length range (lo + e (hi - lo)); 1, around its length at the
+    # episode's start (l0 + (2 e - 1) (hi - lo): an excitation of 0.5 holds the start pose)
+    "pd_center": 0.0,
 }
 COMMON_SWITCHES: dict[str, bool] = {
     # the excitation e of each muscle is its target length lo + e (hi - lo) over its length range, and a PD law
@@ -120,6 +123,7 @@ class SMSTask(composer.Task):
         self.switches: dict[str, bool] = {**COMMON_SWITCHES, **self.default_switches()}
         self._pd = None  # the muscle-length PD law of the compiled body (length_pd switch; built on first use)
         self._pd_target: np.ndarray | None = None  # this step's target lengths
+        self._pd_rest: np.ndarray | None = None  # the muscle lengths of the episode's first state
         self.apply_stage(reward_weights or {}, constraints or {})
         #: the constraints before any curriculum stage is applied (defaults and construction arguments)
         self.base_constraints: dict[str, float] = dict(self.constraints)
@@ -182,6 +186,9 @@ class SMSTask(composer.Task):
         if not (np.isfinite(merged["pd_kp"]) and merged["pd_kp"] > 0):
             raise ValueError(f"constraint pd_kp of task {type(self).__name__} must be a number > 0 (kp per peak force "
                              f"and metre), got {merged['pd_kp']:g}")
+        if merged["pd_center"] not in (0.0, 1.0):
+            raise ValueError(f"constraint pd_center of task {type(self).__name__} must be 0 (over the length range) or "
+                             f"1 (around the start's lengths), got {merged['pd_center']:g}")
         if not (np.isfinite(merged["pd_kd"]) and merged["pd_kd"] >= 0):
             raise ValueError(f"constraint pd_kd of task {type(self).__name__} must be a number >= 0 (kd per kp, s), "
                              f"got {merged['pd_kd']:g}")
@@ -275,6 +282,7 @@ class SMSTask(composer.Task):
         self.last_inputs = self.zero_inputs()
         self._inputs_fresh = False
         self.tone = None
+        self._pd_rest = None
 
     def before_step(self, physics, action, random_state):
         # Excitations are neural drive in [0, 1]: finite values outside are clipped (not a fault).  A NaN or
@@ -287,7 +295,10 @@ class SMSTask(composer.Task):
         if self._bad_action:
             action = np.nan_to_num(action, nan=0.0, posinf=1.0, neginf=0.0)
         if self.switches.get("length_pd"):
-            self._pd_target = self.muscle_pd(physics).target_length(np.clip(action, 0.0, 1.0))
+            if self._pd_rest is None:  # the episode's first step: its muscles' lengths at the start
+                self._pd_rest = np.array(physics.data.actuator_length, dtype=np.float64)
+            center = self._pd_rest if self.constraints["pd_center"] else None
+            self._pd_target = self.muscle_pd(physics).target_length(np.clip(action, 0.0, 1.0), center)
             return
         self._pd_target = None
         if self.tone is not None:

@@ -101,6 +101,8 @@ class WarpEnv(EnvBase):
         self._steps = torch.zeros(n, dtype=torch.int64, device=self.device)
         # each world's postural tone (the task's ``postural_tone`` switch), added to the policy's excitation
         self._tone = torch.zeros(n, self.n_units, dtype=torch.float64, device=self.device)
+        # each world's muscle lengths at its episode's start (length_pd with pd_center 1: the targets' centre)
+        self._pd_rest = torch.zeros(n, self.n_units, dtype=torch.float64, device=self.device)
         self._time = self._batched.clock  # (the one float64 clock of every world: the task's measures read it)
         self._last: TensorDictBase | None = None
         self._fault_tally = torch.zeros(len(FAULTS), dtype=torch.int64, device=self.device)
@@ -160,7 +162,8 @@ class WarpEnv(EnvBase):
             pd = self._task.muscle_pd(self._template.physics).to(dtype=torch.float64, device=self.device)
             cached = self.__dict__["_pd"] = (key, pd)
         pd = cached[1]
-        target = pd.target_length(excitation)
+        center = self._pd_rest if self._task.constraints["pd_center"] else None
+        target = pd.target_length(excitation, center)
         length, velocity, tone = self._view("actuator_length"), self._view("actuator_velocity"), self._tone
 
         def before_substep():
@@ -221,6 +224,9 @@ class WarpEnv(EnvBase):
             for i in torch.nonzero(mask).squeeze(-1).tolist():
                 self._reset_world(i)
         self.physics.after_reset(mask)
+        # the muscle lengths of each reset world's first state: length_pd's rest with pd_center 1
+        length = self._view("actuator_length").to(torch.float64)
+        self._pd_rest.copy_(torch.where(mask[:, None], length, self._pd_rest))
         if self.eyes is not None:
             self.eyes.invalidate()
         self._steps[mask] = 0
