@@ -447,7 +447,8 @@ def test_quiet_stance_is_the_reference_and_the_start():
     summary = reference_summary(task)  # what sms.evaluate reports: a still pose has no speed and no cycle
     assert summary["kind"] == "quiet stance" and summary["speed_m_s"] == 0.0 and np.isnan(summary["cycle_s"])
     assert task.switches == {"quiet_stance": True, "static_activation": True, "postural_tone": True,
-                             "gait_initiation": False, "reference_in_world": False}  # stage 1 as configured
+                             "gait_initiation": False, "reference_in_world": False, "reference_activation": False,
+                             "length_pd": False}  # stage 1 as configured
     stance, clip = task.reference, task.clip
     assert stance is not clip and stance.provenance["kind"] == "quiet stance"
     np.testing.assert_array_equal(stance.frame(0.0).keypoints, stance.frame(1.0).keypoints)  # one still pose
