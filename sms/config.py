@@ -69,6 +69,10 @@ class OptimConfig:
     weight_decay: float = 0.0  # Adam weight decay
     max_grad_norm: Optional[float] = None  # clip gradients to this norm (None: no clipping)
     actor_delay_frames: int = 0  # frames of the experiment before the actor and temperatures are first updated (critics learn meanwhile)
+    # float32, or bfloat16: the update's matrix products (sense encoders, actor trunk, critics' first layer) in
+    # bfloat16 under autocast; actor heads, critic layers after the first, losses and parameters stay float32
+    # (sms/modules/precision.py; the acting policy is float32 either way)
+    precision: str = "float32"
 
 
 @dataclasses.dataclass
@@ -234,6 +238,8 @@ def _warp_installed() -> bool:
 
 def validate(cfg: TrainConfig) -> None:
     """Reject impossible values (a zero or negative budget, a batch larger than the buffer...) with one line."""
+    from sms.modules.precision import PRECISIONS
+
     checks: list[tuple[str, Any, bool, str]] = [
         ("seed", cfg.seed, cfg.seed >= 0, "0 or more"),
         ("resume", cfg.resume, cfg.resume in ("auto", "force"), "auto or force"),
@@ -287,6 +293,7 @@ def validate(cfg: TrainConfig) -> None:
         ("optim.target_update_polyak", cfg.optim.target_update_polyak, 0 <= cfg.optim.target_update_polyak < 1,
          "in [0, 1)"),
         ("optim.actor_delay_frames", cfg.optim.actor_delay_frames, cfg.optim.actor_delay_frames >= 0, "0 or more"),
+        ("optim.precision", cfg.optim.precision, cfg.optim.precision in PRECISIONS, f"one of {', '.join(PRECISIONS)}"),
         ("optim.max_grad_norm", cfg.optim.max_grad_norm,
          cfg.optim.max_grad_norm is None or cfg.optim.max_grad_norm > 0, "positive or null"),
         ("replay_buffer.size", cfg.replay_buffer.size, cfg.replay_buffer.size >= 1, "at least 1"),

@@ -261,6 +261,22 @@ def test_actor_delay_frames_updates_only_the_critics_until_then(tmp_path):
         assert ("log_alpha" in " ".join(moved)) == actor_moves, delay
 
 
+def test_precision_bfloat16_reaches_the_trainers_updates(tmp_path):
+    """``optim.precision=bfloat16``: the same seed's run learns (updates, moved networks) with other numbers
+    than float32's, and its parameters stay float32."""
+    after = {}
+    for precision in ("float32", "bfloat16"):
+        tr = _trainer(tmp_path / precision, stage=1, extra=[f"optim.precision={precision}"])
+        before = _params(tr.agent.loss)
+        tr.run_stage(1)
+        assert tr.updates > 0
+        after[precision] = _params(tr.agent.loss)
+        assert any(not torch.equal(before[k], after[precision][k]) for k in before if "qvalue" in k)
+    assert all(v.dtype == b.dtype for v, b in zip(after["bfloat16"].values(), after["float32"].values()))
+    assert any(not torch.equal(after["float32"][k], after["bfloat16"][k]) for k in after["float32"]
+               if k.startswith("qvalue_network_params"))
+
+
 def test_evaluate_any_saved_checkpoint_of_a_run(tmp_path):
     """``checkpoint=ckpt-<frames>`` evaluates that checkpoint instead of the latest (its weights: the untrained one
     differs from the trained one); an unknown name is one line naming the run's checkpoints, exit 2."""

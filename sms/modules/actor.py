@@ -37,6 +37,7 @@ from torchrl.data import Bounded, Composite
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from sms.modules.encoders import EncoderConfig, NestedKey, make_encoder, mlp
+from sms.modules.precision import full_precision
 
 GROUP_ACTION_KEY = ("action", "group")
 UNIT_ACTION_KEY = ("action", "unit")
@@ -69,11 +70,11 @@ class HierarchicalActorNet(nn.Module):
     def distribution_params(self, *entries: torch.Tensor, unit: bool = True) -> tuple[torch.Tensor, ...]:
         """``(group loc, group scale, unit loc, unit scale)``; without ``unit`` the unit head is not
         run and its two entries are ``None`` (while ``A = 0`` the loss has no use for them)."""
-        h = self.features(*entries)
-        g_loc, g_scale = self.param_extractor(self.group_head(h))
-        if not unit:
-            return g_loc, g_scale, None, None
-        u_loc, u_scale = self.param_extractor(self.unit_head(h))
+        with full_precision(self.features(*entries)) as h:  # (the heads in float32 under optim.precision)
+            g_loc, g_scale = self.param_extractor(self.group_head(h))
+            if not unit:
+                return g_loc, g_scale, None, None
+            u_loc, u_scale = self.param_extractor(self.unit_head(h))
         return g_loc, g_scale, u_loc, u_scale
 
     def forward(self, *entries: torch.Tensor) -> TensorDict:

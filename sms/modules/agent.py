@@ -30,6 +30,7 @@ from sms.modules.critic import CRITICS
 from sms.config import EncoderConfig, ModelConfig
 from sms.modules.encoders import ACTIVATIONS, LAYOUTS, NestedKey, fit_standardizers
 from sms.modules.loss import HierarchicalSACLoss
+from sms.modules.precision import update_autocast
 
 OBSERVATION = "observation"
 STATE = "state"
@@ -81,21 +82,25 @@ class Agent:
         return opts
 
     def update(self, batch: TensorDictBase, optimizers: dict[str, torch.optim.Optimizer],
-               max_grad_norm: float | None = None, critic_only: bool = False) -> TensorDictBase:
+               max_grad_norm: float | None = None, critic_only: bool = False,
+               precision: str = "float32") -> TensorDictBase:
         """One SAC update on a (relabelled) batch: losses, one backward, optimiser steps, target update.
 
         A single backward of the summed losses is exact: each loss moves only its own parameters.
         ``max_grad_norm`` clips the gradient norm of each optimiser's parameters.  ``critic_only``:
         only the critics learn (actor and temperatures stay as they are; ``optim.actor_delay_frames``), and
-        only their loss is computed (:meth:`HierarchicalSACLoss.critic_loss`).
+        only their loss is computed (:meth:`HierarchicalSACLoss.critic_loss`).  ``precision``
+        (``optim.precision``): ``bfloat16`` runs the losses' forward, so their matrix products and the
+        backward of those, under autocast (:mod:`sms.modules.precision`); the losses stay float32.
         """
-        if critic_only:
-            losses = self.loss.critic_loss(batch)
-            total = losses["loss_qvalue"]
-            optimizers = {k: o for k, o in optimizers.items() if k == "critic"}
-        else:
-            losses = self.loss(batch)
-            total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        with update_autocast(self.loss.log_alpha.device.type, precision):  # (the learner's device)
+            if critic_only:
+                losses = self.loss.critic_loss(batch)
+                total = losses["loss_qvalue"]
+                optimizers = {k: o for k, o in optimizers.items() if k == "critic"}
+            else:
+                losses = self.loss(batch)
+                total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
         total.backward()

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from sms.modules.precision import full_precision
+
 Key = tuple[str, ...]
 Params = Mapping[Key, Tensor]
 #: plan(params, E, x, stacked) -> (y, stacked): ``stacked`` says whether ``x`` has the leading E dimension
@@ -201,21 +203,14 @@ def _module_keys(module: nn.Module, prefix: Key) -> set[Key]:
     return {prefix + tuple(n.split(".")) for n in names}
 
 
-def _columns(prefix: Key, start: int, stop: int | None) -> Plan:
-    """A plan of the first ``nn.Linear`` of a head (at ``prefix``) over its input columns ``start:stop`` only,
-    without the bias: ``W[:, start:stop] x`` (the weights' column slice is a view, read in place)."""
-    wk = prefix + ("weight",)
-
-    def plan(p: Params, e: int | None, x: Tensor, stacked: bool) -> tuple[Tensor, bool]:
-        w = p[wk][..., start:stop]
-        if e is None:
-            return F.linear(x, w), False
-        out = w.shape[-2]
-        if not stacked:  # one product against the E column blocks side by side ((E, out) rows: a view)
-            return F.linear(x, w.reshape(e * out, w.shape[-1])).unflatten(-1, (e, out)).movedim(-2, 0), True
-        return torch.bmm(x.reshape(e, -1, x.shape[-1]), w.transpose(1, 2)).view(*x.shape[:-1], out), True
-
-    return plan
+def _columns_product(w: Tensor, e: int | None, x: Tensor, stacked: bool) -> tuple[Tensor, bool]:
+    """``W x`` without a bias for a block of columns ``w`` of a head's first ``nn.Linear`` (a view of its
+    weight: ``(out, cols)``, or ``(E, out, cols)`` stacked), read in place (no copy of the block)."""
+    if e is None:
+        return F.linear(x, w), False
+    if not stacked:  # the critics share the input: one batched product against the E blocks
+        return torch.matmul(x.unsqueeze(0), w.transpose(1, 2)), True
+    return torch.bmm(x.reshape(e, -1, x.shape[-1]), w.transpose(1, 2)).view(*x.shape[:-1], w.shape[-2]), True
 
 
 class QPlan:
@@ -238,13 +233,25 @@ class QPlan:
         self.encode, self._head, self.action_transform = encode, head, action_transform
         self.split = first is not None
         if self.split:
-            self._features_w, self._action_w = _columns(first, 0, n_features), _columns(first, n_features, None)
-            self._bias, self._rest = first + ("bias",), rest
+            self._weight, self._bias, self._rest, self._n_features = first + ("weight",), first + ("bias",), rest, n_features
+            self._blocks_of: dict[int, tuple] = {}
+
+    def _blocks(self, p: Params) -> tuple[Tensor, Tensor]:
+        """The first layer's weight as (features columns, action columns): one ``split`` per weight, version
+        and grad mode, shared by :meth:`features_part` and :meth:`head` of one loss evaluation, so the backward
+        joins the two blocks' gradients (a ``cat``) instead of filling a zero weight-sized gradient per block."""
+        w = p[self._weight]
+        key = (w._version, torch.is_grad_enabled())
+        hit = self._blocks_of.get(id(w))
+        if hit is None or hit[0] is not w or hit[1] != key:
+            hit = (w, key, w.split([self._n_features, w.shape[-1] - self._n_features], dim=-1))
+            self._blocks_of[id(w)] = hit
+        return hit[2]
 
     def features_part(self, p: Params, e: int | None, features: Tensor, stacked: bool) -> tuple[Tensor, bool]:
         """``W_f features + b`` of the head's first layer (``(E, *batch, width)`` stacked, or ``(*batch,
         width)`` when ``e`` is None); only with :attr:`split`."""
-        y, stacked = self._features_w(p, e, features, stacked)
+        y, stacked = _columns_product(self._blocks(p)[0], e, features, stacked)
         b = p[self._bias]
         return y + (b if e is None else b.view(e, *(1,) * (y.dim() - 2), b.shape[-1])), stacked
 
@@ -256,10 +263,11 @@ class QPlan:
             action = self.action_transform(action)
         if not self.split:
             x, stacked = _join([(features, stacked), (action, False)], e)
-            return self._head(p, e, x, stacked)[0].squeeze(-1)
+            return self._head(p, e, x, stacked)[0].squeeze(-1).float()
         y, stacked = self.features_part(p, e, features, stacked) if partial is None else partial
-        ya, _ = self._action_w(p, e, action, False)
-        return self._rest(p, e, y + ya, stacked)[0].squeeze(-1)
+        ya, _ = _columns_product(self._blocks(p)[1], e, action, False)
+        with full_precision(y + ya) as x:  # (the layers after the first in float32 under optim.precision)
+            return self._rest(p, e, x, stacked)[0].squeeze(-1)
 
 
 def compile_qnet(module: nn.Module) -> QPlan | None:

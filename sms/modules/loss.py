@@ -380,7 +380,7 @@ class HierarchicalSACLoss(SACLoss):
             td_q = tensordict.select(*self._critic_obs_keys(), strict=False)
         td_q.set(self.tensor_keys.action, action)
         td_q = self._vmap_qnetworkN0(td_q, params)
-        return td_q.get(self.tensor_keys.state_action_value).squeeze(-1)
+        return td_q.get(self.tensor_keys.state_action_value).squeeze(-1).float()  # (optim.precision)
 
     @staticmethod
     def _detached(features):

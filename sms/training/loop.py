@@ -371,7 +371,8 @@ class Trainer:
         if batch.device != self.device:
             batch = batch.to(self.device, non_blocking=True)
         losses = self.agent.update(batch, self.optimizers, max_grad_norm=self.cfg.optim.max_grad_norm,
-                                   critic_only=self.frames < self.cfg.optim.actor_delay_frames)
+                                   critic_only=self.frames < self.cfg.optim.actor_delay_frames,
+                                   precision=self.cfg.optim.precision)
         self.updates += 1
         # tensors on the learner's device, read (float) only when a log line is written: no host round trip
         # in an update (on a GPU, eight float() calls a step would each wait for the device)
