@@ -16,6 +16,10 @@ MuJoCo Warp's CPU kernels, and is in no part's share):
   MuJoCo itself) inside it;
 * ``other``: episode statistics, the progress report and logging, the stage's end checkpoint.
 
+``--if-known KEY=VALUE`` (repeatable) applies an override only where the revision's config has the key, and
+lists the others under ``dropped_overrides``: with ``bench.revisions`` a new option (``optim.precision``) runs
+on the revisions that have it, while an older one runs its only behaviour.
+
 One JSON line, figure ``train_profile``: frames, updates, cpu_s, ``frames_per_cpu_s`` and every part's share of
 the CPU time (``share.*``; the shares of ``sample``/``learn`` are parts of ``update``, ``env_step``/``physics`` of
 ``collect``).  ``python -m bench.revisions --bench train_profile --figure train_profile --revs OLD,. -- --task walk
@@ -60,8 +64,25 @@ class _Clock:
         setattr(owner, name, timed)
 
 
+def _known(overrides: Sequence[str], args: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``overrides`` split into those naming a key of this revision's composed config and those that do not
+    (``--if-known``: a key added after an old revision is dropped there, which then runs its only behaviour)."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module("sms.conf", version_base=None):
+        cfg = compose("config", overrides=list(args))
+    missing = object()
+    known, dropped = [], []
+    for o in overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        (known if o.startswith("+") or OmegaConf.select(cfg, key, default=missing) is not missing
+         else dropped).append(o)
+    return known, dropped
+
+
 def measure(task: str, body: str | None, frames: int, warmup: int, stage: int, preset: str | None,
-            overrides: Sequence[str]) -> dict:
+            overrides: Sequence[str], if_known: Sequence[str] = ()) -> dict:
     import sms  # noqa: F401  (first: it loads triton before EGL, see sms/_preload.py)
     import torch
     from dm_control.mujoco import Physics
@@ -83,6 +104,8 @@ def measure(task: str, body: str | None, frames: int, warmup: int, stage: int, p
                 "checkpoint.save_buffer=false", *([f"body={body}"] if body else []),
                 *([f"+experiment={preset}"] if preset else []), *overrides]
         register_configs()
+        known, dropped = _known(if_known, args)
+        args += known
         with initialize_config_module("sms.conf", version_base=None):
             cfg = to_typed(compose("config", overrides=args))
         curriculum = Curriculum.from_dict(dict(task=cfg.curriculum.task, stages=cfg.curriculum.stages))
@@ -126,7 +149,7 @@ def measure(task: str, body: str | None, frames: int, warmup: int, stage: int, p
         "other": max(0.0, s["learn_call"] - s["update"] - s["extend"]) + s["report"],
     }
     return {"figure": "train_profile", "task": task, "body": body or "default", "preset": preset or "none",
-            "stage": stage, "frames": n, "updates": updates, "cpu_s": round(cpu, 3),
+            "stage": stage, "dropped_overrides": dropped, "frames": n, "updates": updates, "cpu_s": round(cpu, 3),
             "other_threads_cpu_s": round(max(0.0, cpu - thread_cpu), 3), "wall_s": round(wall, 3),
             "frames_per_cpu_s": round(n / max(cpu, 1e-9), 2), "frames_per_s": round(n / max(wall, 1e-9), 2),
             "share": {k: round(v / max(cpu, 1e-9), 4) for k, v in parts.items()}}
@@ -146,11 +169,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--frames", type=int, default=3000, help="frames measured (after --warmup)")
     p.add_argument("--warmup", type=int, default=500, help="frames before the measurement starts")
     p.add_argument("--preset", default=None, help="an experiment preset (+experiment=NAME), e.g. cpu")
+    p.add_argument("--if-known", action="append", default=[], metavar="KEY=VALUE",
+                   help="a Hydra override applied only where this revision's config has the key (repeatable; "
+                        "listed under dropped_overrides where it has not: with bench.revisions, an option newer "
+                        "than an old revision)")
     args = p.parse_args(argv)
     if args.frames < 1 or args.warmup < 0:
         p.error("--frames must be at least 1 and --warmup at least 0")
     with contextlib.redirect_stdout(sys.stderr):  # (the trainer's summary lines; stdout is the JSON)
-        result = measure(args.task, args.body, args.frames, args.warmup, args.stage, args.preset, overrides)
+        result = measure(args.task, args.body, args.frames, args.warmup, args.stage, args.preset, overrides,
+                         args.if_known)
     print(json.dumps(result), flush=True)
 
 

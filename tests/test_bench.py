@@ -385,11 +385,14 @@ def test_train_profile_splits_a_training_steps_cpu_time_into_its_parts(capsys):
     from bench import train_profile
 
     figs = figures(capsys, train_profile.main, [
-        "--task", "reach", "--frames", "60", "--warmup", "40", "--", "collector.init_random_frames=20",
-        "collector.frames_per_batch=20", "optim.batch_size=16", "model.actor.trunk_size=32",
-        "model.critic.hidden_sizes=[32,32]", "model.encoder.hidden_sizes=[16]", "model.encoder.out_features=16"])
+        "--task", "reach", "--frames", "60", "--warmup", "40",
+        "--if-known", "optim.precision=bfloat16", "--if-known", "optim.no_such_key=1", "--",
+        "collector.init_random_frames=20", "collector.frames_per_batch=20", "optim.batch_size=16",
+        "model.actor.trunk_size=32", "model.critic.hidden_sizes=[32,32]", "model.encoder.hidden_sizes=[16]",
+        "model.encoder.out_features=16"])
     f = figs["train_profile"]
     assert f["frames"] == 60 and f["updates"] > 0 and f["cpu_s"] > 0
+    assert f["dropped_overrides"] == ["optim.no_such_key=1"]  # (a key this revision has not: dropped, named)
     share = f["share"]
     assert all(0.0 <= v <= 1.0 for v in share.values())
     # the parts of the whole step, and the parts of the parts
