@@ -265,8 +265,9 @@ class QPlan:
             x, stacked = _join([(features, stacked), (action, False)], e)
             return self._head(p, e, x, stacked)[0].squeeze(-1).float()
         y, stacked = self.features_part(p, e, features, stacked) if partial is None else partial
-        ya, _ = _columns_product(self._blocks(p)[1], e, action, False)
-        with full_precision(y + ya) as x:  # (the layers after the first in float32 under optim.precision)
+        with full_precision(action) as a:  # (under optim.precision the action's columns stay float32: dQ/da)
+            ya, _ = _columns_product(self._blocks(p)[1], e, a, False)
+        with full_precision(y + ya) as x:  # (and the layers after the first)
             return self._rest(p, e, x, stacked)[0].squeeze(-1)
 
 

@@ -4,9 +4,10 @@ With ``bfloat16`` the losses' forward runs under ``torch.autocast`` (:func:`upda
 matrix products of the sense encoders, the actor's trunk and the critics' first layers run in bfloat16
 (a core with AVX-512 BF16 or AMX does them 2-3x faster than float32; so does a GPU), and their backward
 follows.  What a small rounding error would bias stays in float32 (:func:`full_precision`): the actor's
-heads (the distributions' locations and scales, so the log-probabilities), the critics' layers after the
-first (so the Q values and the TD targets: at bfloat16's 8 bits a Q of 150 is rounded to 0.5-1), the
-losses, the parameters, their gradients and the optimiser's state.  The policy acting in the environment
+heads (the distributions' locations and scales, so the log-probabilities), the critics' first layer over the
+action's columns (the actor's gradient dQ/da goes through them) and their layers after the first (so the Q
+values and the TD targets: at bfloat16's 8 bits a Q of 150 is rounded to 0.5-1), the losses, the parameters,
+their gradients and the optimiser's state.  The policy acting in the environment
 is float32 either way.
 """
 from __future__ import annotations
