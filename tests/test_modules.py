@@ -672,6 +672,24 @@ def test_direct_path_equals_torchrls_functional_path(layout, critic, amplitude):
             torch.testing.assert_close(a, b)
 
 
+def test_direct_path_follows_torchrls_path_over_successive_updates():
+    """Three updates in a row move the parameters as TorchRL's path does (the critics' first-layer blocks are
+    views of weights that each optimiser step changes in place, reused within an update)."""
+    fast = layout_agent("per_sense_fused", "twin_q_shared", amplitude=0.5, state=True, init_alpha=0.3)
+    slow = copy.deepcopy(fast)
+    for key in ("_actor_direct", "_q_plan", "_encoder_plan"):
+        slow.loss.__dict__[key] = None
+    opts_fast, opts_slow = fast.optimizers(lr=1e-2), slow.optimizers(lr=1e-2)
+    for step in range(3):
+        data = batch_for(obs_spec(), state=state_spec())
+        torch.manual_seed(step)
+        fast.update(data.clone(), opts_fast)
+        torch.manual_seed(step)
+        slow.update(data.clone(), opts_slow)
+        for (name, a), b in zip(fast.loss.named_parameters(), slow.loss.parameters(), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=f"{name} after update {step}")
+
+
 def test_shared_critic_encoder_learns_from_the_critic_loss_only():
     agent = layout_agent("per_sense", "twin_q_shared", amplitude=0.5)
     loss = agent.loss
