@@ -8,7 +8,7 @@
 # stage 1 from scratch (RESULTS.md "The learner on the stand stage"): in full they cost 4-5x the CPU per frame and
 # co-contracted (69.5 steps deterministic at 29,750 frames, these keys: the tone's 138); their lr, gamma and tau
 # alone on these sizes stood 201 steps at 200,000 frames without the stage's rule (success 0.72), these keys
-# 201 steps at 100,000 (seed 0, same commit). So these stay walk's learner.
+# 201 steps at 100,000 and the rule at 160,250 frames, 1,118 CPU s (seed 0). So these stay walk's learner.
 threads: 1
 optim:
   utd_ratio: 0.5
