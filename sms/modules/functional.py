@@ -234,19 +234,19 @@ class QPlan:
         self.split = first is not None
         if self.split:
             self._weight, self._bias, self._rest, self._n_features = first + ("weight",), first + ("bias",), rest, n_features
-            self._blocks_of: dict[int, tuple] = {}
+            self._last: tuple | None = None  # (weight, its version, grad mode, its two blocks)
 
     def _blocks(self, p: Params) -> tuple[Tensor, Tensor]:
-        """The first layer's weight as (features columns, action columns): one ``split`` per weight, version
-        and grad mode, shared by :meth:`features_part` and :meth:`head` of one loss evaluation, so the backward
-        joins the two blocks' gradients (a ``cat``) instead of filling a zero weight-sized gradient per block."""
+        """The first layer's weight as (features columns, action columns): the last ``split`` is reused while
+        the same weight, unchanged, is asked for in the same grad mode (the TD loss's :meth:`features_part`,
+        then its :meth:`head`), so the backward joins the two blocks' gradients (a ``cat``) instead of filling
+        a zero weight-sized gradient per block."""
         w = p[self._weight]
-        key = (w._version, torch.is_grad_enabled())
-        hit = self._blocks_of.get(id(w))
-        if hit is None or hit[0] is not w or hit[1] != key:
-            hit = (w, key, w.split([self._n_features, w.shape[-1] - self._n_features], dim=-1))
-            self._blocks_of[id(w)] = hit
-        return hit[2]
+        last = self._last
+        if last is None or last[0] is not w or last[1] != w._version or last[2] != torch.is_grad_enabled():
+            blocks = w.split([self._n_features, w.shape[-1] - self._n_features], dim=-1)
+            last = self._last = (w, w._version, torch.is_grad_enabled(), blocks)
+        return last[3]
 
     def features_part(self, p: Params, e: int | None, features: Tensor, stacked: bool) -> tuple[Tensor, bool]:
         """``W_f features + b`` of the head's first layer (``(E, *batch, width)`` stacked, or ``(*batch,
